@@ -3,6 +3,11 @@
 import bpy
 from bpy.props import BoolProperty, EnumProperty, IntProperty, PointerProperty, StringProperty
 
+enum_samplers = (
+    ("SOBOL", "Sobol", "Scrambled Sobol points, stratified across each pixel's samples: less noise per sample"),
+    ("INDEPENDENT", "Independent", "Independent random numbers: the error falls exactly as 1 / samples"),
+)
+
 enum_backends = (
     ("LOCAL", "This Computer", "Rendering actors run as processes on this computer"),
     ("REMOTE", "Remote", "Rendering actors run on the hosts of a cluster, reached at the backend address"),
@@ -24,6 +29,11 @@ class TroupeRenderSettings(bpy.types.PropertyGroup):
         name="Seed",
         description="Seed of the random numbers: the image is a pure function of seed, frame, pixel and sample",
         min=0, max=(1 << 31) - 1, default=0,
+    )
+    sampler: EnumProperty(
+        name="Pattern",
+        description="How the random numbers of the paths are drawn",
+        items=enum_samplers, default="SOBOL",
     )
     actors: IntProperty(
         name="Actors",

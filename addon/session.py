@@ -57,7 +57,8 @@ def render_settings(scene):
     # Cycles' "max bounces 0" is direct lighting only, which Mitsuba's (and Troupe's) max_depth calls 2.
     return RenderSettings(width=max(1, int(render.resolution_x * scale)),
                           height=max(1, int(render.resolution_y * scale)),
-                          spp=props.samples, max_depth=props.max_bounces + 2, seed=props.seed)
+                          spp=props.samples, max_depth=props.max_bounces + 2, seed=props.seed,
+                          sampler=props.sampler.lower())
 
 
 def worker_python() -> str:

@@ -53,6 +53,7 @@ class TROUPE_PT_sampling(TroupeButtonsPanel, bpy.types.Panel):
         column = layout.column(align=True)
         column.prop(settings, "samples", text="Render Samples")
         column.prop(settings, "seed")
+        column.prop(settings, "sampler")
 
 
 class TROUPE_PT_light_paths(TroupeButtonsPanel, bpy.types.Panel):

@@ -12,7 +12,9 @@ other tile gets its next sample range, at most doubling its samples per round.
 
 **The estimator.** The even and the odd samples of a pixel are two independent estimates of its value, so with
 n_e even and n_o odd samples and means e and o, (e − o)² n_e n_o / n² estimates the variance of the pixel's mean
-(((e − o) / 2)² when n_e = n_o). A tile's error e is the root mean, over its pixels and channels, of that variance
+(((e − o) / 2)² when n_e = n_o). With the Sobol sampler the two halves are still unbiased but not independent:
+samples 2k and 2k + 1 are a stratified pair, whose errors partly cancel in the full mean, so the estimate errs
+high, towards more samples; the decisions remain a pure function of the sums. A tile's error e is the root mean, over its pixels and channels, of that variance
 divided by (mean² + floor²): a relative error, so a bright and a dim region are judged alike, with a floor for
 dark pixels, where a relative error means nothing. The floor is the mean value of the whole image after round 0,
 so a threshold means the same at any exposure; on the Cornell box it is about 0.1, close to the √1e-2 by which

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .sampling import normalize, square_to_disk
+from .sampling import square_to_disk
 from .scene_data import Camera
 
 
@@ -31,15 +31,15 @@ class CameraRays:
         direction, and the distance along each ray at which the near clipping plane lies, and the far one."""
         x = (2.0 * (px + u_pixel[:, 0]) / self.width - 1.0) * self.tan_x + self.shift_x
         y = (1.0 - 2.0 * (py + u_pixel[:, 1]) / self.height) * self.tan_y + self.shift_y
-        film = np.stack([x, y, -np.ones_like(x)], axis=-1)
         if self.lens_radius > 0:
             lens = square_to_disk(u_lens) * self.lens_radius
-            lens_point = np.concatenate([lens, np.zeros((len(x), 1))], axis=-1)
-            local_dir = normalize(film * self.focus_distance - lens_point)
+            local = np.stack([x * self.focus_distance - lens[:, 0], y * self.focus_distance - lens[:, 1],
+                              np.full(len(x), -self.focus_distance)])
+            origin = (self.rotation[:, 0:2] @ lens.T).T + self.origin
         else:
-            lens_point = np.zeros((len(x), 3))
-            local_dir = normalize(film)
-        cos_axis = -local_dir[:, 2]
-        origin = lens_point @ self.rotation.T + self.origin
-        direction = local_dir @ self.rotation.T
+            local = np.stack([x, y, -np.ones_like(x)])
+            origin = np.zeros((len(x), 3), order="F") + self.origin
+        local /= np.sqrt(local[0] * local[0] + local[1] * local[1] + local[2] * local[2])
+        cos_axis = -local[2]
+        direction = (self.rotation @ local).T
         return origin, direction, self.near / cos_axis, self.far / cos_axis

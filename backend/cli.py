@@ -1,6 +1,7 @@
 """The `troupe` command.
 
     troupe render SCENE -o OUT.exr [--spp N] [--actors N] [--resolution WxH] [--max-depth N] [--seed N]
+                  [--sampler sobol|independent]
                   [--no-steal] [--png OUT.png] [--stats] [--passes] [--backend local|ray|ray://HOST:PORT]
                   [--noise-threshold X] [--min-spp N]
     troupe blender ...        install or manage the Blender add-on (troupe.addon.install)
@@ -64,6 +65,7 @@ def _threshold(text: str) -> float:
 
 def parser() -> argparse.ArgumentParser:
     from .master import SAMPLES_PER_UNIT, TILE_SIZE
+    from .work import SAMPLERS
 
     top = argparse.ArgumentParser(prog="troupe", description="A path tracer whose work is done by a troupe of "
                                                               "actors (Heirich & Arvo 1997).")
@@ -81,6 +83,9 @@ def parser() -> argparse.ArgumentParser:
     render.add_argument("--max-depth", type=int, default=6,
                         help="path length as in Mitsuba: 1 emitters only, 2 direct light, -1 unbounded (default 6)")
     render.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    render.add_argument("--sampler", choices=SAMPLERS, default="sobol",
+                        help="sobol: scrambled Sobol points, stratified across each pixel's samples (default); "
+                             "independent: independent random numbers (error exactly ∝ 1/samples)")
     render.add_argument("--frame", type=int, default=0, help="frame number, part of every random number")
     render.add_argument("--no-steal", dest="steal", action="store_false", help="turn load balancing off")
     render.add_argument("--png", type=Path, default=None, help="also write an 8-bit sRGB PNG preview here")
@@ -141,7 +146,8 @@ def _render(args) -> int:
     for warning in scene.warnings:
         logging.getLogger("troupe").warning("%s", warning)
     width, height = args.resolution or tuple(scene.camera.resolution)
-    settings = RenderSettings(width, height, spp=args.spp, max_depth=args.max_depth, seed=args.seed)
+    settings = RenderSettings(width, height, spp=args.spp, max_depth=args.max_depth, seed=args.seed,
+                              sampler=args.sampler)
     for output in filter(None, (args.output, args.png)):  # checked first, so that no render is lost
         try:
             output.parent.mkdir(parents=True, exist_ok=True)
@@ -172,7 +178,7 @@ def _render(args) -> int:
             raise UsageError(str(err)) from None
     write_exr(args.output, result.image, {
         "troupeVersion": version(), "scene": str(path), "samples": args.spp, "maxDepth": args.max_depth,
-        "seed": args.seed, "frame": args.frame, "actors": result.actors, "renderSeconds": result.seconds,
+        "seed": args.seed, "sampler": args.sampler, "frame": args.frame, "actors": result.actors, "renderSeconds": result.seconds,
         "loadBalancing": "steal" if args.steal else "none", **_adaptive_metadata(args, result)},
         {"albedo": ("RGB", result.albedo), "normal": ("XYZ", result.normal)} if args.passes else None)
     if args.png:

@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .work import RenderSettings, TileResult, WorkUnit
+from .work import SAMPLERS, RenderSettings, TileResult, WorkUnit
 
 
 class PayloadError(ValueError):
@@ -46,14 +46,16 @@ def unit_from_wire(value: object) -> WorkUnit:
 
 def settings_to_wire(settings: RenderSettings) -> dict:
     return {"width": settings.width, "height": settings.height, "spp": settings.spp,
-            "max_depth": settings.max_depth, "seed": settings.seed}
+            "max_depth": settings.max_depth, "seed": settings.seed, "sampler": settings.sampler}
 
 
 def settings_from_wire(value: object) -> RenderSettings:
     fields = ("width", "height", "spp", "max_depth", "seed")
     if not isinstance(value, dict) or not all(_is_int(value.get(k)) for k in fields):
         raise PayloadError(f"render settings need integer {', '.join(fields)}, not {value!r:.120}")
-    return RenderSettings(**{k: int(value[k]) for k in fields})
+    if value.get("sampler") not in SAMPLERS:
+        raise PayloadError(f"render settings need a sampler, one of {', '.join(SAMPLERS)}, not {value.get('sampler')!r:.40}")
+    return RenderSettings(**{k: int(value[k]) for k in fields}, sampler=value["sampler"])
 
 
 def tile_to_wire(tile: TileResult) -> dict:

@@ -2,8 +2,12 @@
 
 Unidirectional path tracing with next-event estimation and multiple importance sampling (power heuristic) between
 light and BSDF sampling, Russian roulette, and Mitsuba's meaning of `max_depth` (1 renders only directly visible
-emitters, 2 adds direct lighting, -1 is unbounded). Each path carries a throughput β and lives while it is in the
-`alive` index array; materials only evaluate and sample, they never trace.
+emitters, 2 adds direct lighting, -1 is unbounded). Each path carries a throughput β and the radiance it has
+gathered, and lives while it is in the `alive` index array; materials only evaluate and sample, they never trace.
+
+Positions and their offsets stay float64; directions, throughputs, colours and BSDF densities are float32, which
+halves the memory traffic of every step and lets numpy vectorise the trigonometry. Per-path vectors are stored column by
+column (see `sampling`), and paths are gathered with `take_rows`, not fancy indexing.
 """
 from __future__ import annotations
 
@@ -13,11 +17,12 @@ import numpy as np
 from embreex import rtcore_scene
 from embreex.mesh_construction import TriangleMesh
 
-from . import rng
+from . import rng, sobol
 from .bsdfs import surface
 from .camera import CameraRays
 from .lights.light_set import LightSet
-from .sampling import dot, normalize, orthonormal_basis, power_heuristic, to_local, to_world
+from .sampling import (add_rows, dot, max3, normalize, orthonormal_basis, power_heuristic, put_rows, take_rows,
+                       to_local, to_world)
 from .scene_data import SceneData
 from .work import RenderSettings, TileResult, WorkUnit
 
@@ -31,6 +36,7 @@ DIMS_PER_BOUNCE = 8
 # Surfaces smoother than this reflect point lights into caustics that no light sample can reach.
 CAUSTIC_ROUGHNESS = 0.1
 STRATEGIES = ("mis", "bsdf", "light")
+SAMPLER_MODULES = {"sobol": sobol, "independent": rng}  # RenderSettings.sampler → uniform / uniform2
 
 
 class PathTracer:
@@ -50,16 +56,19 @@ class PathTracer:
                     and np.array_equal(bvh.scene.normals, scene.normals)):
                 raise ValueError("bvh= must be a tracer of the same triangles and normals")
             self.geometry, self.vertex_normals, self.smooth = bvh.geometry, bvh.vertex_normals, bvh.smooth
+            self.any_smooth = bvh.any_smooth
             self.embree = bvh.embree
         else:
             self._build_bvh(scene)
-        self.material_lobes = surface.lobes(scene, np.arange(len(scene.base_color)))
+        self.triangle_lobes = surface.lobes(scene, scene.material_ids, np.float32)
         # Offsets that keep secondary rays off their own surface: a fixed fraction of the scene's size, and
         # enough float32 steps for points far from the origin, so a scene renders the same at any scale or place.
         self.epsilon = max(1e-5 * scene.extent, 4.0 * scene.magnitude * 2.0 ** -24)
         self.lights = LightSet(scene, 0.5 * scene.extent)
-        self.emits = self.lights.mesh.slot_of >= 0
+        # Whether a triangle emits, and one more False at the end, where a miss's primID −1 looks.
+        self.emits = np.append(self.lights.mesh.slot_of >= 0, False)
         self.camera = CameraRays(scene.camera, settings.width, settings.height)
+        self.sampler = SAMPLER_MODULES[settings.sampler]
         self.nonfinite_paths = 0
         self.warnings = self._unsampled_path_warnings()
 
@@ -68,10 +77,13 @@ class PathTracer:
         tri64 = triangles.astype(np.float64)
         e1, e2 = tri64[:, 1] - tri64[:, 0], tri64[:, 2] - tri64[:, 0]
         face_normal = normalize(np.cross(e1, e2)) if len(tri64) else np.zeros((0, 3))
-        # One row per triangle, so that a hit costs one gather: v0, e1, e2, unit face normal.
-        self.geometry = np.concatenate([tri64[:, 0], e1, e2, face_normal], axis=1)
-        self.vertex_normals = scene.normals.astype(np.float64)
-        self.smooth = np.einsum("tvk,tk->tv", self.vertex_normals, face_normal).min(axis=1) < 1.0 - 1e-6
+        # One column per triangle, so that a hit costs one gather: rows v0, e1, e2, unit face normal.
+        self.geometry = np.ascontiguousarray(np.concatenate([tri64[:, 0], e1, e2, face_normal], axis=1).T)
+        vertex_normals = scene.normals.astype(np.float64)
+        self.smooth = np.einsum("tvk,tk->tv", vertex_normals, face_normal).min(axis=1) < 1.0 - 1e-6
+        # Likewise: rows n0, n1, n2, the vertex normals.
+        self.vertex_normals = np.ascontiguousarray(vertex_normals.reshape(-1, 9).T)
+        self.any_smooth = bool(self.smooth.any())
         self.embree = rtcore_scene.EmbreeScene()
         if len(triangles):
             TriangleMesh(self.embree, triangles)
@@ -94,27 +106,27 @@ class PathTracer:
     def _emission_weight(self, bsdf_pdf: np.ndarray, light_pdf: np.ndarray) -> np.ndarray:
         """The weight of an emitter that a ray hit; camera rays (bsdf_pdf 0) see emitters at full weight."""
         if self.strategy == "bsdf":
-            return np.ones(len(bsdf_pdf))
+            return np.ones(len(bsdf_pdf), np.float32)
         if self.strategy == "light":
-            return np.where(bsdf_pdf > 0, 0.0, 1.0)
-        return np.where(bsdf_pdf > 0, power_heuristic(bsdf_pdf, light_pdf), 1.0)
+            return (bsdf_pdf <= 0).astype(np.float32)
+        return np.where(bsdf_pdf > 0, power_heuristic(bsdf_pdf, light_pdf), np.float32(1.0))
 
     # --- ray queries -------------------------------------------------------------------------------------------
     def _intersect(self, o: np.ndarray, d: np.ndarray, tmax: np.ndarray):
         n = len(o)
-        if len(self.geometry) == 0:
-            return np.full(n, np.inf), np.full(n, -1, np.int32), np.zeros(n), np.zeros(n)
-        hit = self.embree.run(np.ascontiguousarray(o, np.float32), np.ascontiguousarray(d, np.float32),
-                              dists=np.ascontiguousarray(tmax, np.float32), output=1)
+        if self.geometry.shape[1] == 0:
+            return (np.full(n, np.inf, np.float32), np.full(n, -1, np.int32), np.zeros(n, np.float32),
+                    np.zeros(n, np.float32))
+        hit = self.embree.run(_rows32(o), _rows32(d), dists=np.ascontiguousarray(tmax, np.float32), output=1)
         prim = hit["primID"]
-        t = np.where(prim >= 0, hit["tfar"].astype(np.float64), np.inf)
-        return t, prim, hit["u"].astype(np.float64), hit["v"].astype(np.float64)
+        t = np.where(prim >= 0, hit["tfar"], np.float32(np.inf))
+        return t, prim, hit["u"], hit["v"]
 
     def _occluded(self, o: np.ndarray, d: np.ndarray, tmax: np.ndarray) -> np.ndarray:
-        if len(self.geometry) == 0 or len(o) == 0:
+        if self.geometry.shape[1] == 0 or len(o) == 0:
             return np.zeros(len(o), dtype=bool)
-        found = self.embree.run(np.ascontiguousarray(o, np.float32), np.ascontiguousarray(d, np.float32),
-                                dists=np.ascontiguousarray(tmax, np.float32), query="OCCLUDED")
+        found = self.embree.run(_rows32(o), _rows32(d), dists=np.ascontiguousarray(tmax, np.float32),
+                                query="OCCLUDED")
         return found != -1
 
     # --- one work unit -----------------------------------------------------------------------------------------
@@ -127,14 +139,15 @@ class PathTracer:
         py = np.repeat(ys.ravel(), spp)
         sample = np.tile(np.arange(unit.s0, unit.s1), w * h)
         keys = rng.path_keys(s.seed, unit.frame, py * s.width + px, sample)
-        radiance = np.zeros((len(px), 3))
-        albedo = np.zeros((len(px), 3))
-        normal = np.zeros((len(px), 3))
+        # Column by column, as the wavefront's vectors are: paths are written and pixels summed one channel at a time.
+        radiance = np.zeros((len(px), 3), order="F")
+        albedo = np.zeros((len(px), 3), order="F")
+        normal = np.zeros((len(px), 3), order="F")
         rays = 0
         if s.max_depth != 0:
             rays = self._trace_paths(px, py, keys, radiance, albedo, normal)
-        finite = np.isfinite(radiance).all(axis=1)
-        if not finite.all():
+        if not np.isfinite(radiance).all():
+            finite = np.isfinite(radiance).all(axis=1)
             self.nonfinite_paths += int((~finite).sum())
             radiance[~finite] = 0.0
         # OIDN, behind Blender's Denoise node, takes albedo in [0, 1]; NaN (a non-finite emitter seen) becomes 0.
@@ -144,18 +157,21 @@ class PathTracer:
                           albedo=_pixel_sums(albedo, w, h, spp), normal=_pixel_sums(normal, w, h, spp))
 
     def _trace_paths(self, px, py, keys, radiance, albedo, normal) -> int:
-        """Adds each path's radiance into `radiance` and writes its first hit's denoising features, as Cycles
-        defines them, into `albedo` (what the camera ray sees emitted — lights, the world, emissive surfaces — plus
-        the surface's diffuse albedo and specular F0, unclipped) and `normal` (the world-space shading normal,
-        facing the camera; 0 where the ray escapes)."""
-        scene, lights, eps = self.scene, self.lights, self.epsilon
+        """Writes each path's radiance into `radiance` (zero on entry) and its first hit's denoising features, as
+        Cycles defines them, into `albedo` (what the camera ray sees emitted — lights, the world, emissive
+        surfaces — plus the surface's diffuse albedo and specular F0, unclipped) and `normal` (the world-space shading
+        normal, facing the camera; 0 where the ray escapes)."""
+        lights, eps, sampler = self.lights, self.epsilon, self.sampler
         max_depth = self.settings.max_depth
-        o, d, t_near, t_far = self.camera.generate(px, py, rng.uniform2(keys, 0), rng.uniform2(keys, 2))
+        o, d, t_near, t_far = self.camera.generate(px, py, sampler.uniform2(keys, 0), sampler.uniform2(keys, 2))
         o = o + t_near[:, None] * d
+        d = d.astype(np.float32)
         t_max = t_far - t_near
-        alive = np.arange(len(px))
-        beta = np.ones((len(px), 3))
-        bsdf_pdf = np.zeros(len(px))  # 0 marks camera rays: what they hit is counted without MIS
+        n = len(px)
+        alive = np.arange(n)
+        beta = np.ones((n, 3), np.float32, order="F")
+        gathered = np.zeros((n, 3), np.float32, order="F")  # each live path's radiance so far
+        bsdf_pdf = np.zeros(n, np.float32)  # 0 marks camera rays: what they hit is counted without MIS
         mis = self._emission_weight
         rays = 0
         depth = 0
@@ -167,27 +183,28 @@ class PathTracer:
             # ---------------- Emission: lights this segment reaches ----------------
             for light in lights.area_lights:
                 t_light = light.intersect(o, d)
-                seen = t_light < t
-                if seen.any():
-                    pdf = lights.pmf_of[id(light)] * light.pdf_hit(o[seen], d[seen], t_light[seen])
+                seen = np.flatnonzero(t_light < t)
+                if len(seen):
+                    o_seen, d_seen = take_rows(o, seen), take_rows(d, seen)
+                    pdf = lights.pmf_of[id(light)] * light.pdf_hit(o_seen, d_seen, t_light[seen])
                     weight = mis(bsdf_pdf[seen], pdf)
-                    radiance[alive[seen]] += beta[seen] * light.emitted(o[seen]) * weight[:, None]
-            if (~hit).any():
+                    add_rows(gathered, seen, take_rows(beta, seen) * light.emitted(o_seen) * weight[:, None])
+            if not hit.all():
                 for light in lights.infinite_lights:
-                    seen = ~hit & light.seen(d)
-                    if seen.any():
-                        pdf = np.full(int(seen.sum()), lights.pmf_of[id(light)] * light.pdf_direction())
+                    seen = np.flatnonzero(~hit & light.seen(d))
+                    if len(seen):
+                        pdf = np.full(len(seen), lights.pmf_of[id(light)] * light.pdf_direction())
                         weight = mis(bsdf_pdf[seen], pdf)
-                        radiance[alive[seen]] += beta[seen] * light.radiance * weight[:, None]
-            glowing = np.flatnonzero(hit)
-            glowing = glowing[self.emits[prim[glowing]]]
+                        add_rows(gathered, seen, take_rows(beta, seen) * light.radiance * weight[:, None])
+            glowing = np.flatnonzero(self.emits[prim])
             if len(glowing):
-                emitted = lights.mesh.emitted(prim[glowing], d[glowing])
-                pdf = lights.pdf_mesh_hit(prim[glowing], d[glowing], t[glowing])
+                d_glowing = take_rows(d, glowing)
+                emitted = lights.mesh.emitted(prim[glowing], d_glowing)
+                pdf = lights.pdf_mesh_hit(prim[glowing], d_glowing, t[glowing])
                 weight = mis(bsdf_pdf[glowing], pdf)
-                radiance[alive[glowing]] += beta[glowing] * emitted * weight[:, None]
+                add_rows(gathered, glowing, take_rows(beta, glowing) * emitted * weight[:, None])
             if depth == 0:
-                albedo[...] = radiance  # camera rays: everything added so far is emission seen at full weight
+                albedo[...] = gathered  # camera rays: everything gathered so far is emission seen at full weight
 
             last = 0 < max_depth <= depth + 1
             if last and depth > 0:
@@ -195,76 +212,108 @@ class PathTracer:
             kept = np.flatnonzero(hit)
             if not len(kept):
                 break
-            alive, d, prim, bu, bv, beta, keys = (a[kept] for a in (alive, d, prim, bu, bv, beta, keys))
+            if len(kept) < len(alive):
+                missed = np.flatnonzero(~hit)
+                put_rows(radiance, alive[missed], take_rows(gathered, missed))
+                alive, d, prim, bu, bv, beta, keys, gathered = (
+                    take_rows(a, kept) for a in (alive, d, prim, bu, bv, beta, keys, gathered))
 
             # ---------------- Surface: position, normals, local frame ----------------
-            g = self.geometry[prim]
-            p = g[:, 0:3] + bu[:, None] * g[:, 3:6] + bv[:, None] * g[:, 6:9]
-            ng = g[:, 9:12]
-            ng = np.where((dot(d, ng) < 0)[:, None], ng, -ng)  # towards the incoming ray
-            ns = ng.copy()
-            smooth = np.flatnonzero(self.smooth[prim])
-            if len(smooth):
-                bary = np.stack([1.0 - bu[smooth] - bv[smooth], bu[smooth], bv[smooth]], axis=-1)
-                interpolated = normalize(np.einsum("nv,nvk->nk", bary, self.vertex_normals[prim[smooth]]))
-                ns[smooth] = np.where((dot(interpolated, ng[smooth]) < 0)[:, None], -interpolated, interpolated)
+            g = np.take(self.geometry, prim, axis=1)
+            p = bu * g[3:6]
+            p += bv * g[6:9]
+            p += g[0:3]
+            p = p.T
+            ng = g[9:12].T.astype(np.float32)
+            towards = (dot(d, ng) < 0).astype(np.float32)  # ±1 towards the incoming ray (np.where would branch)
+            towards *= 2.0
+            towards -= 1.0
+            ng *= towards[:, None]
+            ns = ng
+            if self.any_smooth and len(smooth := np.flatnonzero(self.smooth[prim])):
+                b1, b2 = bu[smooth], bv[smooth]
+                vn = np.take(self.vertex_normals, prim[smooth], axis=1)
+                interpolated = normalize(((1.0 - b1 - b2) * vn[0:3] + b1 * vn[3:6] + b2 * vn[6:9]).T)
+                flip = np.where(dot(interpolated, take_rows(ng, smooth)) < 0, -1.0, 1.0)
+                ns = ng.copy(order="F")
+                put_rows(ns, smooth, interpolated * flip[:, None])
             tangent, bitangent = orthonormal_basis(ns)
             wo = to_local(-d, tangent, bitangent, ns)
-            lobes = self.material_lobes.select(scene.material_ids[prim])
+            lobes = self.triangle_lobes.select(prim)
             p_off = p + ng * eps
             dim = DIMS_CAMERA + DIMS_PER_BOUNCE * depth
             if depth == 0:
-                albedo[alive] += lobes.diffuse + lobes.f0
-                normal[alive] = ns
+                add_rows(albedo, alive, lobes.diffuse + lobes.f0)
+                put_rows(normal, alive, ns)
                 if last:
                     break
 
             # ---------------- Emitter sampling ----------------
             if lights and self.strategy != "bsdf":
-                sample, delta = lights.sample(p_off, rng.uniform(keys, dim), rng.uniform2(keys, dim + 1))
-                wi = to_local(sample.wi, tangent, bitangent, ns)
+                sample, delta = lights.sample(p_off, sampler.uniform(keys, dim), sampler.uniform2(keys, dim + 1))
+                to_light = np.asarray(sample.wi, np.float32)
+                wi = to_local(to_light, tangent, bitangent, ns)
                 f = surface.eval_cos(lobes, wo, wi)
-                useful = (sample.pdf > 0) & (dot(sample.wi, ng) > 0) & (_max3(f) > 0) & (_max3(sample.radiance) > 0)
-                if useful.any():
+                useful = np.flatnonzero((sample.pdf > 0) & (dot(to_light, ng) > 0) & (max3(f) > 0)
+                                        & (max3(sample.radiance) > 0))
+                if len(useful):
                     dist = sample.distance[useful]
                     shadow_max = np.where(np.isfinite(dist), dist * (1.0 - 1e-6) - 2.0 * eps, FAR)
-                    visible = ~self._occluded(p_off[useful], sample.wi[useful], shadow_max)
-                    rays += int(useful.sum())
-                    lit = np.flatnonzero(useful)[visible]
+                    visible = ~self._occluded(take_rows(p_off, useful), take_rows(to_light, useful), shadow_max)
+                    rays += len(useful)
+                    lit = useful[visible]
                     light_pdf = sample.pdf[lit]
                     if self.strategy == "light":
                         weight = np.ones(len(lit))
                     else:
-                        bsdf_density = surface.pdf(lobes.select(lit), wo[lit], wi[lit])
+                        bsdf_density = surface.pdf(lobes, wo, wi)[lit]
                         weight = np.where(delta[lit], 1.0, power_heuristic(light_pdf, bsdf_density))
-                    radiance[alive[lit]] += (beta[lit] * f[lit] * sample.radiance[lit]
-                                             * (weight / light_pdf)[:, None])
+                    # Over all paths, zero where unlit: cheaper than gathering the lit ones' factors.
+                    scale = np.zeros(len(alive), np.float32)
+                    scale[lit] = weight / light_pdf
+                    f *= beta
+                    f *= sample.radiance
+                    f *= scale[:, None]
+                    gathered += f
 
             # ---------------- BSDF sampling ----------------
-            wi = surface.sample(lobes, wo, rng.uniform(keys, dim + 3), rng.uniform2(keys, dim + 4))
+            wi = surface.sample(lobes, wo, sampler.uniform(keys, dim + 3), sampler.uniform2(keys, dim + 4))
             f = surface.eval_cos(lobes, wo, wi)
             bsdf_pdf = surface.pdf(lobes, wo, wi)
             d = to_world(wi, tangent, bitangent, ns)
             going = (bsdf_pdf > 0) & (dot(d, ng) > 0)
-            beta = beta * np.where(going[:, None], f / np.where(going, bsdf_pdf, 1.0)[:, None], 0.0)
+            beta *= f
+            beta *= np.divide(1.0, bsdf_pdf, out=np.zeros_like(bsdf_pdf), where=going)[:, None]
             depth += 1
 
             # ---------------- Russian roulette ----------------
             if depth >= RR_DEPTH:
-                survival = np.minimum(_max3(beta), RR_MAX_SURVIVAL)
-                going &= rng.uniform(keys, dim + 6) < survival
+                survival = np.minimum(max3(beta), RR_MAX_SURVIVAL)
+                going &= sampler.uniform(keys, dim + 6) < survival
                 beta /= np.where(going, survival, 1.0)[:, None]
-            going = np.flatnonzero(going & (_max3(beta) > 0))
-            alive, beta, keys, bsdf_pdf = alive[going], beta[going], keys[going], bsdf_pdf[going]
-            o, d = p_off[going], d[going]
-            t_max = np.full(len(alive), FAR)
+            going &= max3(beta) > 0
+            if not going.all():
+                ended = np.flatnonzero(~going)
+                put_rows(radiance, alive[ended], take_rows(gathered, ended))
+                going = np.flatnonzero(going)
+                alive, beta, keys, bsdf_pdf, gathered, p_off, d = (
+                    take_rows(a, going) for a in (alive, beta, keys, bsdf_pdf, gathered, p_off, d))
+            o = p_off
+            t_max = np.full(len(alive), FAR, np.float32)
+        put_rows(radiance, alive, gathered)
         return rays
 
 
 
 
-def _max3(rgb: np.ndarray) -> np.ndarray:
-    return np.maximum(np.maximum(rgb[:, 0], rgb[:, 1]), rgb[:, 2])
+def _rows32(v: np.ndarray) -> np.ndarray:
+    """Vectors as Embree takes them: row by row, float32."""
+    if v.dtype == np.float32 and v.flags.c_contiguous:
+        return v
+    out = np.empty(v.shape, np.float32)
+    for c in range(v.shape[1]):
+        out[:, c] = v[:, c]
+    return out
 
 
 def _binned_sums(values: np.ndarray, bins: np.ndarray, count: int) -> np.ndarray:

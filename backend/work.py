@@ -6,6 +6,12 @@ from dataclasses import dataclass
 import numpy as np
 
 
+# What draws a path's random numbers: "sobol" stratifies each dimension pair across a pixel's samples (less noise
+# per sample, as Cycles' default); "independent" draws every number independently (error exactly ∝ 1/N, as
+# Mitsuba's default).
+SAMPLERS = ("sobol", "independent")
+
+
 @dataclass(frozen=True)
 class RenderSettings:
     width: int
@@ -13,6 +19,11 @@ class RenderSettings:
     spp: int = 16
     max_depth: int = 6  # Mitsuba's meaning: 1 renders only directly visible emitters, 2 direct lighting, ...
     seed: int = 0
+    sampler: str = "sobol"  # one of SAMPLERS
+
+    def __post_init__(self):
+        if self.sampler not in SAMPLERS:
+            raise ValueError(f"unknown sampler {self.sampler!r}; choose one of {', '.join(SAMPLERS)}")
 
 
 @dataclass(frozen=True)

@@ -16,7 +16,8 @@ wall seconds and against CPU seconds, log-log, one line per renderer) to error_v
 of times to relMSE 1e-2 and 1e-3 (log-log interpolation between the two points around it) is printed as Markdown.
 
 Renderers: `mitsuba`, `cycles` (each render in a fresh process, see anchors.py), `troupe-1` and `troupe-all`
-(LocalEngine with 1 actor and one per core, uniform), `troupe-1-adaptive` and `troupe-all-adaptive` (the same
+(LocalEngine with 1 actor and one per core, uniform, Troupe's default Sobol sampler), `troupe-all-independent` (the
+same with independent random numbers, as Mitsuba's default sampler draws them), `troupe-1-adaptive` and `troupe-all-adaptive` (the same
 engines, adaptive sampling: backend/adaptive.py), `tracer` and `tracer-adaptive` (the tracer alone in this process,
 no actors: uniform and adaptive compared with nothing else in between).
 
@@ -54,14 +55,15 @@ CHART_PATH = RESULTS / "error_vs_time-cornell.png"
 IMAGE_CACHE = Path(tempfile.gettempdir()) / "troupe-error-vs-time"
 REFERENCE_SEED = 7919  # the Troupe reference's seed: no series shares its random numbers
 TARGETS = (1e-2, 1e-3)
-UNIFORM = [4, 16, 64, 256]
+UNIFORM = [4, 16, 32, 64, 128, 256]
 ANCHOR_SPP = [4, 16, 64, 256, 1024]
 THRESHOLDS = [0.07, 0.04, 0.025]
 ADAPTIVE_CAP, ADAPTIVE_MIN_SPP = 1024, 16
-RENDERERS = ("mitsuba", "cycles", "troupe-1", "troupe-all", "troupe-1-adaptive", "troupe-all-adaptive", "tracer",
-             "tracer-adaptive")
+RENDERERS = ("mitsuba", "cycles", "troupe-1", "troupe-all", "troupe-all-independent", "troupe-1-adaptive",
+             "troupe-all-adaptive", "tracer", "tracer-adaptive")
 LABELS = {"mitsuba": "Mitsuba 3 llvm_ad_rgb", "cycles": "Cycles (CPU)", "troupe-1": "Troupe, 1 actor",
-          "troupe-all": "Troupe, all cores", "troupe-1-adaptive": "Troupe, 1 actor, adaptive",
+          "troupe-all": "Troupe, all cores", "troupe-all-independent": "Troupe, all cores, independent sampler",
+          "troupe-1-adaptive": "Troupe, 1 actor, adaptive",
           "troupe-all-adaptive": "Troupe, all cores, adaptive", "tracer": "Troupe's tracer alone",
           "tracer-adaptive": "Troupe's tracer alone, adaptive"}
 FIELDS = ["renderer", "spp", "noise_threshold", "seconds", "cpu_seconds", "paths", "relmse_mitsuba_ref",
@@ -174,8 +176,9 @@ def troupe_series(renderer: str, actors: int, scene, args, refs: dict) -> list[d
                 seconds, cpu = time.perf_counter() - t0, _engine_cpu(engine) - cpu
                 rows.append(_row(renderer, result.image, seconds, cpu, result.paths, refs, threshold=threshold))
         else:
+            sampler = "independent" if renderer.endswith("independent") else "sobol"
             for spp in args.spp:
-                settings = RenderSettings(256, 256, spp, args.max_depth, args.seed)
+                settings = RenderSettings(256, 256, spp, args.max_depth, args.seed, sampler)
                 cpu, t0 = _engine_cpu(engine), time.perf_counter()
                 result = engine.render(scene, settings)
                 seconds, cpu = time.perf_counter() - t0, _engine_cpu(engine) - cpu
@@ -333,7 +336,7 @@ def chart(rows: list[dict], path: Path) -> None:
         for name in RENDERERS:
             points = sorted((float(r[key]), float(r["relmse_mitsuba_ref"])) for r in rows if r["renderer"] == name)
             if points:
-                style = "--" if name.endswith("adaptive") else "-"
+                style = "--" if name.endswith("adaptive") else ":" if name.endswith("independent") else "-"
                 ax.loglog(*zip(*points), style, marker="o", markersize=4, label=LABELS[name])
         for target in TARGETS:
             ax.axhline(target, color="grey", linewidth=0.6, linestyle=":")

@@ -85,6 +85,9 @@ def test_troupe_is_a_render_engine_with_cycles_style_settings():
     assert props.backend == "LOCAL" and props.use_load_balancing
     settings = session.render_settings(scene)
     assert (settings.width, settings.height, settings.spp, settings.max_depth) == (100, 50, 64, 6)
+    assert props.sampler == "SOBOL" and settings.sampler == "sobol"
+    props.sampler = "INDEPENDENT"
+    assert session.render_settings(scene).sampler == "independent"
     for panel in (ui.TROUPE_PT_sampling, ui.TROUPE_PT_light_paths, ui.TROUPE_PT_performance):
         assert panel.poll(SimpleNamespace(engine="TROUPE")) and not panel.poll(SimpleNamespace(engine="CYCLES"))
     # Blender's own material, light and world panels are shown for Troupe; EEVEE's own settings are not.

@@ -21,6 +21,18 @@ def test_render_writes_an_exr_with_metadata_and_a_png(tmp_path, capsys):
     assert "actor-0" in out and "actor-1" in out and "runtime overhead" in out
 
 
+def test_sampler_flag_picks_the_sampler_and_is_recorded(tmp_path):
+    images = {}
+    for sampler in ("sobol", "independent"):
+        exr = tmp_path / f"{sampler}.exr"
+        assert main(["render", "cornell", "-o", str(exr), "--spp", "8", "--resolution", "32x32", "--actors", "1",
+                     "--sampler", sampler]) == 0
+        images[sampler], meta = read_exr(exr)
+        assert meta["sampler"] == sampler
+    assert not np.array_equal(images["sobol"], images["independent"])
+    np.testing.assert_allclose(images["sobol"].mean(), images["independent"].mean(), rtol=0.1)
+
+
 def test_a_missing_scene_is_one_line_and_exit_code_2(tmp_path, capsys):
     assert main(["render", str(tmp_path / "nope.usda"), "-o", str(tmp_path / "x.exr")]) == 2
     err = capsys.readouterr().err.strip()
@@ -38,6 +50,7 @@ def test_an_invalid_scene_is_one_line_and_exit_code_2(tmp_path, capsys):
 
 def test_bad_arguments_exit_with_2(tmp_path, capsys):
     for argv in (["render", "cornell", "-o", "x.exr", "--resolution", "big"],
+                 ["render", "cornell", "-o", "x.exr", "--sampler", "halton"],
                  ["render", "cornell", "-o", "x.exr", "--actors", "0"]):
         try:
             main(argv)

@@ -218,3 +218,19 @@ def test_silence_names_one_actor_holding_work_once_it_is_far_longer_than_a_unit(
     now[0] = 11.0
     hung = troupe.master.silent(floor=10.0)
     assert len(hung) == 1 and hung[0] in troupe.master.outstanding()
+
+
+def test_render_settings_cross_the_wire_with_their_sampler():
+    from troupe.backend.payloads import PayloadError, settings_from_wire, settings_to_wire
+
+    for sampler in ("sobol", "independent"):
+        settings = RenderSettings(64, 32, spp=8, max_depth=4, seed=3, sampler=sampler)
+        assert settings_from_wire(decode(encode(Message(M.SCENE, "master", settings_to_wire(settings)))).payload) \
+            == settings
+    wire = settings_to_wire(RenderSettings(64, 32))
+    with pytest.raises(PayloadError, match="sampler"):
+        settings_from_wire({**wire, "sampler": "halton"})
+    with pytest.raises(PayloadError, match="sampler"):
+        settings_from_wire({k: v for k, v in wire.items() if k != "sampler"})
+    with pytest.raises(ValueError, match="unknown sampler 'halton'"):
+        RenderSettings(64, 32, sampler="halton")

@@ -7,6 +7,7 @@ import numpy as np
 import OpenEXR
 import pytest
 
+from troupe.backend.sampling import DiscreteCdf
 from troupe.backend.tracer import PathTracer
 from troupe.backend.usd_loader import load_usd
 from troupe.backend.work import RenderSettings, WorkUnit
@@ -16,10 +17,10 @@ from troupe.scenes.catalog import scene_path, transformed_copy
 REFERENCE = Path(__file__).resolve().parents[2] / "shared" / "refs" / "cornell-mitsuba-16384spp.exr"
 
 
-def render(scene, spp, max_depth=6, seed=0, window=None, resolution=None, tile=32, **tracer_args):
+def render(scene, spp, max_depth=6, seed=0, window=None, resolution=None, tile=32, sampler="sobol", **tracer_args):
     """The image (or a window x0, y0, x1, y1 of it) traced unit by unit, as the actors would."""
     width, height = resolution or scene.camera.resolution
-    tracer = PathTracer(scene, RenderSettings(width, height, spp, max_depth, seed), **tracer_args)
+    tracer = PathTracer(scene, RenderSettings(width, height, spp, max_depth, seed, sampler), **tracer_args)
     x0, y0, x1, y1 = window or (0, 0, width, height)
     image = np.zeros((y1 - y0, x1 - x0, 3))
     for y in range(y0, y1, tile):
@@ -100,27 +101,48 @@ def test_sampling_strategies_agree(cornell):
 
 
 @pytest.mark.slow
-def test_cornell_box_mean_matches_mitsuba(cornell, mitsuba_reference):
-    image = render(cornell, 64)
+@pytest.mark.parametrize("sampler", ["sobol", "independent"])
+def test_cornell_box_mean_matches_mitsuba(cornell, mitsuba_reference, sampler):
+    image = render(cornell, 64, sampler=sampler)
     assert np.isfinite(image).all()
     ours, theirs = image.mean(axis=(0, 1)), mitsuba_reference.mean(axis=(0, 1))
     assert np.all(np.abs(ours / theirs - 1.0) < 0.005), (ours, theirs)
 
 
+# Windows over the light, a shadow, both walls and a box.
+ERROR_WINDOWS = [(112, 0, 144, 32), (32, 200, 64, 232), (8, 100, 40, 132), (216, 100, 248, 132), (160, 170, 192, 202)]
+
+
+def windowed_error(scene, reference, spp, sampler, seeds=(11,)):
+    """The relMSE over the windows, averaged over renders with these seeds: at few samples the error of one
+    render still swings by a fifth with the odd bright path, so the cheap low-spp points average several."""
+    return np.mean([relative_mse(render(scene, spp, window=w, seed=seed, sampler=sampler),
+                                 reference[w[1]:w[3], w[0]:w[2]]) for w in ERROR_WINDOWS for seed in seeds])
+
+
+SEEDS_AT = {64: (11, 12, 13, 14), 256: (11, 12), 1024: (11,)}
+
+
 @pytest.mark.slow
 def test_cornell_box_error_falls_as_one_over_n(cornell, mitsuba_reference):
-    # Windows over the light, a shadow, both walls and a box; unbiased noise gives relMSE ∝ 1/N, plus the
-    # reference's own noise (16384 spp), so 64 → 1024 spp divides it by (1/64 + 1/16384) / (1/1024 + 1/16384).
-    windows = [(112, 0, 144, 32), (32, 200, 64, 232), (8, 100, 40, 132), (216, 100, 248, 132), (160, 170, 192, 202)]
-
-    def error(spp):
-        return np.mean([relative_mse(render(cornell, spp, window=w, seed=11),
-                                     mitsuba_reference[w[1]:w[3], w[0]:w[2]]) for w in windows])
-
-    errors = {spp: error(spp) for spp in (64, 256, 1024)}
+    # Independent samples without bias give relMSE ∝ 1/N, plus the reference's own noise (16384 spp), so 64 → 1024
+    # spp divides it by (1/64 + 1/16384) / (1/1024 + 1/16384).
+    errors = {spp: windowed_error(cornell, mitsuba_reference, spp, "independent", seeds)
+              for spp, seeds in SEEDS_AT.items()}
     expected = (1 / 64 + 1 / 16384) / (1 / 1024 + 1 / 16384)
     assert 0.75 * expected < errors[64] / errors[1024] < 1.25 * expected, errors
     assert errors[64] > errors[256] > errors[1024]
+
+
+@pytest.mark.slow
+def test_sobol_points_converge_faster_without_bias(cornell, mitsuba_reference):
+    # Stratified points lower the error at every sample count and make it fall at least as fast as 1/N; a bias
+    # would make it level off at the bias² instead, far above the reference's own noise at 1024 spp.
+    sobol = {spp: windowed_error(cornell, mitsuba_reference, spp, "sobol", SEEDS_AT[spp]) for spp in (64, 1024)}
+    independent = windowed_error(cornell, mitsuba_reference, 64, "independent", SEEDS_AT[64])
+    assert sobol[64] < 0.5 * independent, (sobol, independent)
+    expected = (1 / 64 + 1 / 16384) / (1 / 1024 + 1 / 16384)
+    assert sobol[64] / sobol[1024] > 0.75 * expected, sobol
 
 
 @pytest.mark.slow
@@ -224,3 +246,18 @@ def test_a_camera_ray_that_escapes_has_the_world_colour_as_albedo_and_no_normal(
     assert 0 < sky.mean() < 1
     # The dome's radiance is 1 and the sphere's albedo is 1: every pixel, sky or sphere, has albedo 1.
     np.testing.assert_allclose(tile.albedo / 2, 1.0, atol=1e-6)
+
+
+def test_discrete_cdf_inverts_as_searchsorted_does():
+    # The short scan, the guide table, and its fallback when a bucket holds too many entries (2000 tiny ones in
+    # the first) all choose searchsorted's entry, at random numbers and exactly at and just below each boundary.
+    generator = np.random.default_rng(5)
+    pmfs = [np.array([1.0]), np.array([0.3, 0.0, 0.7]), generator.random(12), generator.random(500),
+            np.concatenate([np.full(2000, 1e-7), [1.0], np.zeros(3)])]
+    for pmf in pmfs:
+        cdf = np.cumsum(pmf / pmf.sum())
+        cdf[-1] = 1.0
+        u = np.concatenate([generator.random(20_000), cdf[:-1], np.nextafter(cdf[:-1], 0.0),
+                            [0.0, np.nextafter(1.0, 0.0)]])
+        expected = np.minimum(np.searchsorted(cdf, u, side="right"), len(cdf) - 1)
+        assert np.array_equal(DiscreteCdf(cdf).sample(u), expected), len(cdf)

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..sampling import dot, luminance, square_to_triangle
+from ..sampling import DiscreteCdf, dot, luminance, square_to_triangle
 from .base import LightSample
 
 
@@ -31,10 +31,14 @@ class EmissiveMesh:
         self.cdf = np.cumsum(self.pmf)
         if len(self.cdf):
             self.cdf[-1] = 1.0
-        # Everything a sample needs about its triangle, in one row, so that sampling costs one gather.
-        self.table = np.concatenate([self.v0, self.e1, self.e2, self.normal, self.radiance,
-                                     (self.pmf / np.where(self.area > 0, self.area, 1.0))[:, None],
-                                     self.double_sided[:, None].astype(np.float64)], axis=1)
+        self.choose = DiscreteCdf(self.cdf)
+        # Everything a sample needs about its triangle, one row per field, so that sampling costs a gather per
+        # table: v0, e1, e2 in float64 (positions), then the normal, radiance, the area density pmf / area and a
+        # double-sided flag in float32.
+        self.corners = np.ascontiguousarray(np.concatenate([self.v0.T, self.e1.T, self.e2.T]))
+        self.table = np.concatenate([self.normal.T, self.radiance.T,
+                                     (self.pmf / np.where(self.area > 0, self.area, 1.0))[None],
+                                     self.double_sided[None].astype(np.float64)]).astype(np.float32)
         # From a scene triangle to its slot here (−1 for triangles that do not emit).
         self.slot_of = np.full(len(scene.triangles), -1, dtype=np.int64)
         self.slot_of[self.triangle_ids] = np.arange(len(self.triangle_ids))
@@ -43,30 +47,39 @@ class EmissiveMesh:
         return len(self.triangle_ids)
 
     def sample(self, p: np.ndarray, u_select: np.ndarray, u: np.ndarray) -> LightSample:
-        slot = np.minimum(np.searchsorted(self.cdf, u_select, side="right"), len(self.cdf) - 1)
-        row = self.table[slot]
+        """Points chosen by power and uniformly by area; directions and radiance come in float32."""
+        slot = self.choose.sample(u_select)
+        corners, row = np.take(self.corners, slot, axis=1), np.take(self.table, slot, axis=1)
         bary = square_to_triangle(u)
-        q = row[:, 0:3] + bary[:, 0:1] * row[:, 3:6] + bary[:, 1:2] * row[:, 6:9]
-        to_light = q - p
-        dist2 = dot(to_light, to_light)
+        to_light = bary[:, 0] * corners[3:6]  # (3, N), float64: a difference of positions
+        to_light += bary[:, 1] * corners[6:9]
+        to_light += corners[0:3]
+        to_light -= p.T
+        dist2 = to_light[0] * to_light[0]
+        dist2 += to_light[1] * to_light[1]
+        dist2 += to_light[2] * to_light[2]
         dist = np.sqrt(dist2)
-        wi = to_light / np.where(dist > 0, dist, 1.0)[:, None]
-        cos_light = -dot(wi, row[:, 9:12])
-        lit = ((cos_light > 0) | (row[:, 16] > 0)) & (dist > 0) & (cos_light != 0)
-        pdf = np.where(lit, row[:, 15] * dist2 / np.where(lit, np.abs(cos_light), 1.0), 0.0)
-        return LightSample(wi, dist, np.where(lit[:, None], row[:, 12:15], 0.0), pdf, delta=False)
+        lit = dist > 0
+        wi = np.divide(to_light, np.where(lit, dist, 1.0), out=np.empty(to_light.shape, np.float32)).T
+        cos_light = -dot(wi, row[0:3].T)
+        lit &= ((cos_light > 0) | (row[7] > 0)) & (cos_light != 0)
+        pdf = np.divide(row[6] * dist2, np.abs(cos_light), out=np.zeros_like(dist2), where=lit)
+        row[3:6] *= lit
+        return LightSample(wi, dist, row[3:6].T, pdf, delta=False)
 
     def emitted(self, triangle: np.ndarray, d: np.ndarray) -> np.ndarray:
         """Radiance leaving hit triangles towards the ray origin (zero for non-emitters and unlit back faces)."""
-        slot = self.slot_of[triangle]
+        if not len(self):
+            return np.zeros((len(d), 3), np.float32)
+        slot = np.take(self.slot_of, triangle)
         emits = slot >= 0
-        safe = np.where(emits, slot, 0)
-        front = dot(d, self.normal[safe]) < 0
-        visible = emits & (front | self.double_sided[safe])
-        return np.where(visible[:, None], self.radiance[safe], 0.0) if len(self) else np.zeros((len(d), 3))
+        row = np.take(self.table, np.maximum(slot, 0), axis=1)
+        visible = emits & ((dot(d, row[0:3].T) < 0) | (row[7] > 0))
+        return (row[3:6] * visible).T
 
     def pdf_hit(self, triangle: np.ndarray, d: np.ndarray, t: np.ndarray) -> np.ndarray:
         """Solid-angle density with which `sample` would have chosen these hits (before the light choice)."""
-        slot = np.maximum(self.slot_of[triangle], 0)
-        cos_light = np.abs(dot(d, self.normal[slot]))
-        return self.pmf[slot] * t * t / (self.area[slot] * np.maximum(cos_light, 1e-300))
+        row = np.take(self.table, np.maximum(np.take(self.slot_of, triangle), 0), axis=1)
+        cos_light = np.abs(dot(d, row[0:3].T))
+        t = np.asarray(t, np.float64)
+        return row[6] * t * t / np.maximum(cos_light, 1e-30)

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..sampling import DiscreteCdf, put_rows, take_rows
 from ..scene_data import DISK, DISTANT, DOME, RECT, SPHERE, SceneData
 from .base import LightSample
 from .disk import DiskLight
@@ -42,6 +43,7 @@ class LightSet:
         self.cdf = np.cumsum(self.pmf)
         if len(self.cdf):
             self.cdf[-1] = 1.0
+        self.choose = DiscreteCdf(self.cdf)
         self.pmf_of = {id(e): p for e, p in zip(self.entries, self.pmf)}
 
     def __bool__(self) -> bool:
@@ -52,17 +54,18 @@ class LightSet:
         n = len(p)
         if len(self.entries) == 1:
             return self._sample_entry(0, p, u_select, u)
-        choice = np.minimum(np.searchsorted(self.cdf, u_select, side="right"), len(self.entries) - 1)
-        wi = np.zeros((n, 3))
+        choice = self.choose.sample(u_select)
+        wi = np.zeros((n, 3), order="F")
         distance = np.zeros(n)
-        radiance = np.zeros((n, 3))
+        radiance = np.zeros((n, 3), order="F")
         pdf = np.zeros(n)
         delta = np.zeros(n, dtype=bool)
         for index in np.unique(choice):
-            mask = choice == index
-            s, is_delta = self._sample_entry(index, p[mask], u_select[mask], u[mask])
-            wi[mask], distance[mask], radiance[mask], pdf[mask], delta[mask] = (
-                s.wi, s.distance, s.radiance, s.pdf, is_delta)
+            points = np.flatnonzero(choice == index)
+            s, is_delta = self._sample_entry(index, take_rows(p, points), u_select[points], take_rows(u, points))
+            put_rows(wi, points, s.wi)
+            put_rows(radiance, points, s.radiance)
+            distance[points], pdf[points], delta[points] = s.distance, s.pdf, is_delta
         return LightSample(wi, distance, radiance, pdf, delta=False), delta
 
     def _sample_entry(self, index: int, p: np.ndarray, u_select: np.ndarray, u: np.ndarray):
