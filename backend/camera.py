@@ -26,9 +26,10 @@ class CameraRays:
         self.near, self.far = camera.near, camera.far
         self.lens_radius, self.focus_distance = camera.lens_radius, camera.focus_distance
 
-    def generate(self, px: np.ndarray, py: np.ndarray, u_pixel: np.ndarray, u_lens: np.ndarray):
-        """Rays through pixels (px, py) (integer, row 0 at the top) jittered by u_pixel; returns origin, unit
-        direction, and the distance along each ray at which the near clipping plane lies, and the far one."""
+    def generate(self, px: np.ndarray, py: np.ndarray, u_pixel: np.ndarray, u_lens: np.ndarray | None = None):
+        """Rays through pixels (px, py) (integer, row 0 at the top) jittered by u_pixel, through the lens at u_lens
+        (needed only when lens_radius > 0); returns origin, unit direction, and the distance along each ray at which
+        the near clipping plane lies, and the far one."""
         x = (2.0 * (px + u_pixel[:, 0]) / self.width - 1.0) * self.tan_x + self.shift_x
         y = (1.0 - 2.0 * (py + u_pixel[:, 1]) / self.height) * self.tan_y + self.shift_y
         if self.lens_radius > 0:

@@ -7,6 +7,8 @@ a chain of the counters), `sobol` by scrambling a low-discrepancy sequence with 
 """
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 
 GOLDEN = 0x9E3779B97F4A7C15
@@ -21,9 +23,15 @@ _SWAPS = tuple((np.uint32(1 << b), np.uint32(m)) for b, m in enumerate((0x555555
 def mix(x: np.ndarray) -> np.ndarray:
     """SplitMix64's finaliser: a bijection of uint64 whose every output bit depends on every input bit. Arrays
     only: numpy wraps array arithmetic modulo 2^64 silently, but warns about a scalar's overflow."""
-    x = (x ^ (x >> _S30)) * _M1
-    x = (x ^ (x >> _S27)) * _M2
-    return x ^ (x >> _S31)
+    shifted = x >> _S30
+    x = shifted ^ x  # a new array, so the input is left alone and the rest needs no more temporaries
+    x *= _M1
+    np.right_shift(x, _S27, out=shifted)
+    x ^= shifted
+    x *= _M2
+    np.right_shift(x, _S31, out=shifted)
+    x ^= shifted
+    return x
 
 
 def word(value: int) -> np.uint64:
@@ -31,11 +39,19 @@ def word(value: int) -> np.uint64:
     return np.uint64(value & 0xFFFFFFFFFFFFFFFF)
 
 
-def reverse_bits(x: np.ndarray) -> np.ndarray:
-    """Each uint32's bits in reverse order."""
+def reverse_bits(x: np.ndarray, inplace: bool = False) -> np.ndarray:
+    """Each uint32's bits in reverse order; `inplace` overwrites x with them (one temporary instead of ten)."""
+    if not inplace:
+        x = x.copy()
+    low = np.empty_like(x)
     for shift, mask in _SWAPS:
-        x = ((x >> shift) & mask) | ((x & mask) << shift)
-    return x.byteswap()
+        np.right_shift(x, shift, out=low)
+        low &= mask
+        x &= mask
+        x <<= shift
+        x |= low
+    x.byteswap(inplace=True)
+    return x
 
 
 def path_keys(seed: int, frame: int, pixel: np.ndarray, sample: np.ndarray) -> np.ndarray:
@@ -46,16 +62,31 @@ def path_keys(seed: int, frame: int, pixel: np.ndarray, sample: np.ndarray) -> n
     return np.stack([pixel_hash, reverse_bits(sample.astype(np.uint32)).astype(np.uint64)], axis=-1)
 
 
-def dimension_hash(keys: np.ndarray, dim: int) -> np.ndarray:
-    """A uint64 per path, independent for every dimension of every path."""
-    return mix(mix(keys[:, 0] ^ (keys[:, 1] + _M1)) + word((dim + 1) * GOLDEN))
-
-
 def uniform(keys: np.ndarray, dim: int) -> np.ndarray:
     """Independent uniform numbers in [0, 1) as float64, one per key, for one dimension."""
-    return (dimension_hash(keys, dim) >> _S11).astype(np.float64) * _TO_UNIT
+    return uniforms(keys, [(dim, 1)])[0]
 
 
 def uniform2(keys: np.ndarray, dim: int) -> np.ndarray:
     """Two dimensions `dim` and `dim + 1` as an (N, 2) array."""
-    return np.stack([uniform(keys, dim), uniform(keys, dim + 1)], axis=-1)
+    return uniforms(keys, [(dim, 2)])[0]
+
+
+def uniforms(keys: np.ndarray, groups: Sequence[tuple[int, int]]) -> list[np.ndarray]:
+    """Several draws at once: a group (dim, 1) gives what uniform(keys, dim) gives, (dim, 2) what
+    uniform2(keys, dim) gives, the same numbers; the path's own hash is computed once for all of them."""
+    dims = [first + i for first, width in groups for i in range(width)]
+    path_hash = mix(keys[:, 0] ^ (keys[:, 1] + _M1))
+    bits = mix(path_hash + np.array([word((dim + 1) * GOLDEN) for dim in dims], np.uint64)[:, None])
+    bits >>= _S11
+    rows = np.multiply(bits, _TO_UNIT)
+    return split_rows(rows, [width for _, width in groups])
+
+
+def split_rows(rows: np.ndarray, widths: Sequence[int]) -> list[np.ndarray]:
+    """Consecutive rows of a (rows, N) array as draws: one row as (N,), two as an (N, 2) column-by-column view."""
+    draws, row = [], 0
+    for width in widths:
+        draws.append(rows[row] if width == 1 else rows[row:row + width].T)
+        row += width
+    return draws

@@ -29,14 +29,16 @@ from .work import RenderSettings, TileResult, WorkUnit
 RR_DEPTH = 5  # Mitsuba's default: roulette starts after five bounces
 RR_MAX_SURVIVAL = 0.95
 FAR = 1e30
-# Random dimensions: 0-1 pixel jitter, 2-3 lens; then per bounce: light choice, light point (2), lobe,
-# direction (2), roulette, one spare.
+TINY32 = np.finfo(np.float32).tiny
+# Random dimensions: 0-1 pixel jitter, 2-3 lens; then per bounce, counted from its first: light choice, light
+# point (2), lobe, direction (2), roulette, one spare.
 DIMS_CAMERA = 4
 DIMS_PER_BOUNCE = 8
+BOUNCE_DIMS = {"light_choice": (0, 1), "light_point": (1, 2), "lobe": (3, 1), "direction": (4, 2), "roulette": (6, 1)}
 # Surfaces smoother than this reflect point lights into caustics that no light sample can reach.
 CAUSTIC_ROUGHNESS = 0.1
 STRATEGIES = ("mis", "bsdf", "light")
-SAMPLER_MODULES = {"sobol": sobol, "independent": rng}  # RenderSettings.sampler → uniform / uniform2
+SAMPLER_MODULES = {"sobol": sobol, "independent": rng}  # RenderSettings.sampler → uniforms
 
 
 class PathTracer:
@@ -55,7 +57,8 @@ class PathTracer:
             if not (np.array_equal(bvh.scene.triangles, scene.triangles)
                     and np.array_equal(bvh.scene.normals, scene.normals)):
                 raise ValueError("bvh= must be a tracer of the same triangles and normals")
-            self.geometry, self.vertex_normals, self.smooth = bvh.geometry, bvh.vertex_normals, bvh.smooth
+            self.geometry, self.face_normals = bvh.geometry, bvh.face_normals
+            self.vertex_normals, self.smooth = bvh.vertex_normals, bvh.smooth
             self.any_smooth = bvh.any_smooth
             self.embree = bvh.embree
         else:
@@ -69,6 +72,7 @@ class PathTracer:
         self.emits = np.append(self.lights.mesh.slot_of >= 0, False)
         self.camera = CameraRays(scene.camera, settings.width, settings.height)
         self.sampler = SAMPLER_MODULES[settings.sampler]
+        self.samples_lights = bool(self.lights) and strategy != "bsdf"
         self.nonfinite_paths = 0
         self.warnings = self._unsampled_path_warnings()
 
@@ -77,8 +81,10 @@ class PathTracer:
         tri64 = triangles.astype(np.float64)
         e1, e2 = tri64[:, 1] - tri64[:, 0], tri64[:, 2] - tri64[:, 0]
         face_normal = normalize(np.cross(e1, e2)) if len(tri64) else np.zeros((0, 3))
-        # One column per triangle, so that a hit costs one gather: rows v0, e1, e2, unit face normal.
-        self.geometry = np.ascontiguousarray(np.concatenate([tri64[:, 0], e1, e2, face_normal], axis=1).T)
+        # One column per triangle, so that a hit costs one gather: rows v0, e1, e2; and the unit face normals in the
+        # float32 they are used in, half the bytes to gather.
+        self.geometry = np.ascontiguousarray(np.concatenate([tri64[:, 0], e1, e2], axis=1).T)
+        self.face_normals = np.ascontiguousarray(face_normal.T, dtype=np.float32)
         vertex_normals = scene.normals.astype(np.float64)
         self.smooth = np.einsum("tvk,tk->tv", vertex_normals, face_normal).min(axis=1) < 1.0 - 1e-6
         # Likewise: rows n0, n1, n2, the vertex normals.
@@ -118,8 +124,8 @@ class PathTracer:
             return (np.full(n, np.inf, np.float32), np.full(n, -1, np.int32), np.zeros(n, np.float32),
                     np.zeros(n, np.float32))
         hit = self.embree.run(_rows32(o), _rows32(d), dists=np.ascontiguousarray(tmax, np.float32), output=1)
-        prim = hit["primID"]
-        t = np.where(prim >= 0, hit["tfar"], np.float32(np.inf))
+        prim, t = hit["primID"], hit["tfar"]
+        t[prim < 0] = np.inf
         return t, prim, hit["u"], hit["v"]
 
     def _occluded(self, o: np.ndarray, d: np.ndarray, tmax: np.ndarray) -> np.ndarray:
@@ -128,6 +134,19 @@ class PathTracer:
         found = self.embree.run(_rows32(o), _rows32(d), dists=np.ascontiguousarray(tmax, np.float32),
                                 query="OCCLUDED")
         return found != -1
+
+    def _bounce_numbers(self, keys: np.ndarray, dim: int, depth: int) -> dict[str, np.ndarray]:
+        """The random numbers of the bounce whose first dimension is `dim`, by use (see BOUNCE_DIMS), in one
+        sampler call; uses the scene never has (a lobe choice with no specular lobe, say) are not drawn."""
+        uses = ["direction"]
+        if self.samples_lights:
+            uses += ["light_choice", "light_point"]
+        if self.triangle_lobes.table.any_specular:
+            uses.append("lobe")
+        if depth + 1 >= RR_DEPTH:
+            uses.append("roulette")
+        groups = [(dim + BOUNCE_DIMS[use][0], BOUNCE_DIMS[use][1]) for use in uses]
+        return dict(zip(uses, self.sampler.uniforms(keys, groups)))
 
     # --- one work unit -----------------------------------------------------------------------------------------
     def trace(self, unit: WorkUnit) -> TileResult:
@@ -152,7 +171,7 @@ class PathTracer:
             radiance[~finite] = 0.0
         # OIDN, behind Blender's Denoise node, takes albedo in [0, 1]; NaN (a non-finite emitter seen) becomes 0.
         np.clip(np.nan_to_num(albedo, copy=False, nan=0.0), 0.0, 1.0, out=albedo)
-        even, odd = _split_sums(radiance, sample, w, h, spp)
+        even, odd = _split_sums(radiance, unit.s0, w, h, spp)
         return TileResult(unit=unit, even=even, odd=odd, seconds=time.perf_counter() - start, rays=rays,
                           albedo=_pixel_sums(albedo, w, h, spp), normal=_pixel_sums(normal, w, h, spp))
 
@@ -163,7 +182,8 @@ class PathTracer:
         normal, facing the camera; 0 where the ray escapes)."""
         lights, eps, sampler = self.lights, self.epsilon, self.sampler
         max_depth = self.settings.max_depth
-        o, d, t_near, t_far = self.camera.generate(px, py, sampler.uniform2(keys, 0), sampler.uniform2(keys, 2))
+        lens = self.camera.lens_radius > 0
+        o, d, t_near, t_far = self.camera.generate(px, py, *sampler.uniforms(keys, [(0, 2), (2, 2)][:1 + lens]))
         o = o + t_near[:, None] * d
         d = d.astype(np.float32)
         t_max = t_far - t_near
@@ -196,7 +216,7 @@ class PathTracer:
                         pdf = np.full(len(seen), lights.pmf_of[id(light)] * light.pdf_direction())
                         weight = mis(bsdf_pdf[seen], pdf)
                         add_rows(gathered, seen, take_rows(beta, seen) * light.radiance * weight[:, None])
-            glowing = np.flatnonzero(self.emits[prim])
+            glowing = np.flatnonzero(np.take(self.emits, prim))
             if len(glowing):
                 d_glowing = take_rows(d, glowing)
                 emitted = lights.mesh.emitted(prim[glowing], d_glowing)
@@ -224,7 +244,7 @@ class PathTracer:
             p += bv * g[6:9]
             p += g[0:3]
             p = p.T
-            ng = g[9:12].T.astype(np.float32)
+            ng = np.take(self.face_normals, prim, axis=1).T
             towards = (dot(d, ng) < 0).astype(np.float32)  # ±1 towards the incoming ray (np.where would branch)
             towards *= 2.0
             towards -= 1.0
@@ -248,9 +268,11 @@ class PathTracer:
                 if last:
                     break
 
+            u = self._bounce_numbers(keys, dim, depth)
+
             # ---------------- Emitter sampling ----------------
-            if lights and self.strategy != "bsdf":
-                sample, delta = lights.sample(p_off, sampler.uniform(keys, dim), sampler.uniform2(keys, dim + 1))
+            if self.samples_lights:
+                sample, delta = lights.sample(p_off, u["light_choice"], u["light_point"])
                 to_light = np.asarray(sample.wi, np.float32)
                 wi = to_local(to_light, tangent, bitangent, ns)
                 f = surface.eval_cos(lobes, wo, wi)
@@ -258,7 +280,7 @@ class PathTracer:
                                         & (max3(sample.radiance) > 0))
                 if len(useful):
                     dist = sample.distance[useful]
-                    shadow_max = np.where(np.isfinite(dist), dist * (1.0 - 1e-6) - 2.0 * eps, FAR)
+                    shadow_max = np.fmin(dist * (1.0 - 1e-6) - 2.0 * eps, FAR)  # FAR also for inf and NaN
                     visible = ~self._occluded(take_rows(p_off, useful), take_rows(to_light, useful), shadow_max)
                     rays += len(useful)
                     lit = useful[visible]
@@ -267,7 +289,8 @@ class PathTracer:
                         weight = np.ones(len(lit))
                     else:
                         bsdf_density = surface.pdf(lobes, wo, wi)[lit]
-                        weight = np.where(delta[lit], 1.0, power_heuristic(light_pdf, bsdf_density))
+                        weight = power_heuristic(light_pdf, bsdf_density)
+                        weight[delta[lit]] = 1.0
                     # Over all paths, zero where unlit: cheaper than gathering the lit ones' factors.
                     scale = np.zeros(len(alive), np.float32)
                     scale[lit] = weight / light_pdf
@@ -277,19 +300,22 @@ class PathTracer:
                     gathered += f
 
             # ---------------- BSDF sampling ----------------
-            wi = surface.sample(lobes, wo, sampler.uniform(keys, dim + 3), sampler.uniform2(keys, dim + 4))
+            wi = surface.sample(lobes, wo, u.get("lobe"), u["direction"])
             f = surface.eval_cos(lobes, wo, wi)
             bsdf_pdf = surface.pdf(lobes, wo, wi)
             d = to_world(wi, tangent, bitangent, ns)
             going = (bsdf_pdf > 0) & (dot(d, ng) > 0)
             beta *= f
-            beta *= np.divide(1.0, bsdf_pdf, out=np.zeros_like(bsdf_pdf), where=going)[:, None]
+            # 1 / pdf where going, else 0, without a masked division (several times slower than a plain one).
+            inverse_pdf = going.astype(np.float32)
+            inverse_pdf /= np.fmax(bsdf_pdf, TINY32)
+            beta *= inverse_pdf[:, None]
             depth += 1
 
             # ---------------- Russian roulette ----------------
             if depth >= RR_DEPTH:
                 survival = np.minimum(max3(beta), RR_MAX_SURVIVAL)
-                going &= sampler.uniform(keys, dim + 6) < survival
+                going &= u["roulette"] < survival
                 beta /= np.where(going, survival, 1.0)[:, None]
             going &= max3(beta) > 0
             if not going.all():
@@ -316,19 +342,16 @@ def _rows32(v: np.ndarray) -> np.ndarray:
     return out
 
 
-def _binned_sums(values: np.ndarray, bins: np.ndarray, count: int) -> np.ndarray:
-    # np.bincount adds in input order, so the sums are the same on every actor.
-    return np.stack([np.bincount(bins, weights=values[:, c], minlength=count) for c in range(3)], axis=-1)
+def _pixel_sums(values: np.ndarray, w: int, h: int, spp: int, first: int = 0, step: int = 1) -> np.ndarray:
+    """Each pixel's sum of its samples first, first + step, … of the spp that a tile holds per pixel, pixel by pixel.
+    The order of the additions follows from the shapes alone, so the sums are the same on every actor."""
+    sums = np.empty((h, w, 3), np.float32)
+    for c in range(3):
+        sums[..., c] = values[:, c].reshape(h, w, spp)[..., first::step].sum(axis=-1)
+    return sums
 
 
-def _pixel_sums(values: np.ndarray, w: int, h: int, spp: int) -> np.ndarray:
-    local_pixel = np.repeat(np.arange(w * h), spp)
-    return _binned_sums(values, local_pixel, w * h).reshape(h, w, 3).astype(np.float32)
-
-
-def _split_sums(radiance: np.ndarray, sample: np.ndarray, w: int, h: int, spp: int):
-    bins = np.repeat(np.arange(w * h), spp) * 2 + (sample & 1)
-    sums = _binned_sums(radiance, bins, 2 * w * h)
-    even = sums[0::2].reshape(h, w, 3).astype(np.float32)
-    odd = sums[1::2].reshape(h, w, 3).astype(np.float32)
-    return even, odd
+def _split_sums(radiance: np.ndarray, s0: int, w: int, h: int, spp: int):
+    """The sums of the even and of the odd sample indices; a tile's samples are s0, s0 + 1, … for each pixel."""
+    first_even = s0 & 1
+    return (_pixel_sums(radiance, w, h, spp, first_even, 2), _pixel_sums(radiance, w, h, spp, 1 - first_even, 2))

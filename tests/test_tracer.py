@@ -7,8 +7,9 @@ import numpy as np
 import OpenEXR
 import pytest
 
+from troupe.backend import rng
 from troupe.backend.sampling import DiscreteCdf
-from troupe.backend.tracer import PathTracer
+from troupe.backend.tracer import SAMPLER_MODULES, PathTracer
 from troupe.backend.usd_loader import load_usd
 from troupe.backend.work import RenderSettings, WorkUnit
 from troupe.scenes.analytic import rect_plane_expected_radiance
@@ -77,6 +78,27 @@ def test_sample_ranges_add_up(cornell):
     halves = [tracer.trace(WorkUnit(0, 0, 120, 120, 136, 136, s, s + 8)) for s in (0, 8)]
     np.testing.assert_allclose(whole.sums, halves[0].sums + halves[1].sums, rtol=1e-5, atol=1e-6)
     np.testing.assert_allclose(whole.even, halves[0].even + halves[1].even, rtol=1e-5, atol=1e-6)
+
+
+def test_halves_split_by_sample_parity_from_any_start(cornell):
+    # A unit may start at an odd sample index (an adaptive round, a stolen remainder): even and odd stay the parity
+    # of the sample index itself, not of its place in the unit.
+    tracer = PathTracer(cornell, RenderSettings(256, 256, 16, 6, 0))
+    whole = tracer.trace(WorkUnit(0, 0, 120, 120, 136, 136, 0, 16))
+    parts = [tracer.trace(WorkUnit(0, 0, 120, 120, 136, 136, s0, s1)) for s0, s1 in ((0, 5), (5, 6), (6, 16))]
+    for half in ("even", "odd"):
+        np.testing.assert_allclose(getattr(whole, half), sum(getattr(part, half) for part in parts), rtol=1e-5,
+                                   atol=1e-6)
+
+
+@pytest.mark.parametrize("sampler", sorted(SAMPLER_MODULES))
+def test_draws_made_together_are_the_draws_made_one_at_a_time(sampler):
+    module = SAMPLER_MODULES[sampler]
+    keys = rng.path_keys(1, 2, np.repeat(np.arange(40), 8), np.tile(np.arange(3, 11), 40))
+    groups = [(12, 1), (13, 2), (15, 1), (16, 2), (18, 1)]
+    for (dim, width), draw in zip(groups, module.uniforms(keys, groups)):
+        alone = module.uniform(keys, dim) if width == 1 else module.uniform2(keys, dim)
+        np.testing.assert_array_equal(draw, alone)
 
 
 def test_max_depth_has_mitsubas_meaning(cornell):

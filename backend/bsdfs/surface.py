@@ -132,10 +132,12 @@ def pdf(s: SurfaceLobes, wo: np.ndarray, wi: np.ndarray) -> np.ndarray:
     return density
 
 
-def sample(s: SurfaceLobes, wo: np.ndarray, u_lobe: np.ndarray, u_dir: np.ndarray) -> np.ndarray:
+def sample(s: SurfaceLobes, wo: np.ndarray, u_lobe: np.ndarray | None, u_dir: np.ndarray) -> np.ndarray:
     """A direction from the lobe mixture, in wo's precision; its density is `pdf` (both lobes count, for MIS and
-    the weight)."""
+    the weight). `u_lobe` chooses the lobe; it may be None where no material has a specular lobe."""
     wi = lambert.sample(u_dir, wo.dtype)
+    if not s.table.any_specular:
+        return wi
     specular = np.flatnonzero(u_lobe < s.p_specular)
     if len(specular):
         put_rows(wi, specular, ggx.sample(s.alpha[specular].astype(np.float64), _float64(wo, specular),

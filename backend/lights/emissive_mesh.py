@@ -9,6 +9,8 @@ import numpy as np
 from ..sampling import DiscreteCdf, dot, luminance, square_to_triangle
 from .base import LightSample
 
+_TINY32, _TINY64 = np.finfo(np.float32).tiny, np.finfo(np.float64).tiny
+
 
 class EmissiveMesh:
     def __init__(self, scene):
@@ -60,10 +62,13 @@ class EmissiveMesh:
         dist2 += to_light[2] * to_light[2]
         dist = np.sqrt(dist2)
         lit = dist > 0
-        wi = np.divide(to_light, np.where(lit, dist, 1.0), out=np.empty(to_light.shape, np.float32)).T
+        # Plain divisions rather than np.where or masked ones, which cost several times more: 0 / tiny is 0.
+        wi = np.divide(to_light, np.maximum(dist, _TINY64), out=np.empty(to_light.shape, np.float32)).T
         cos_light = -dot(wi, row[0:3].T)
         lit &= ((cos_light > 0) | (row[7] > 0)) & (cos_light != 0)
-        pdf = np.divide(row[6] * dist2, np.abs(cos_light), out=np.zeros_like(dist2), where=lit)
+        pdf = row[6] * dist2
+        pdf /= np.maximum(np.abs(cos_light), _TINY32)
+        pdf *= lit
         row[3:6] *= lit
         return LightSample(wi, dist, row[3:6].T, pdf, delta=False)
 

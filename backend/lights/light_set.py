@@ -71,9 +71,11 @@ class LightSet:
     def _sample_entry(self, index: int, p: np.ndarray, u_select: np.ndarray, u: np.ndarray):
         entry = self.entries[index]
         if entry is self.mesh:
-            # Reuse the choice's number, rescaled to [0, 1), to pick the triangle.
-            lower = self.cdf[index] - self.pmf[index]
-            u_rest = np.clip((u_select - lower) / self.pmf[index], 0.0, np.nextafter(1.0, 0.0))
+            # Reuse the choice's number, rescaled to [0, 1), to pick the triangle (as it is, for the only light).
+            u_rest = u_select
+            if self.pmf[index] < 1.0:
+                lower = self.cdf[index] - self.pmf[index]
+                u_rest = np.clip((u_select - lower) / self.pmf[index], 0.0, np.nextafter(1.0, 0.0))
             s = entry.sample(p, u_rest, u)
         else:
             s = entry.sample(p, u)
