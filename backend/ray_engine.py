@@ -12,9 +12,14 @@ its own BVH. Actors are spread over the cluster's nodes, one per CPU unless `act
 Connecting checks that the master and every host run the same Python, Ray, troupe and troupe wire protocol, and
 raises `VersionMismatch` saying what differs where.
 
+A Ray call costs a few hundred microseconds of CPU at each end, whatever it carries, so the engine makes few: the
+master collects its mail from each actor with a long poll (`ActorHost.collect`) that brings everything queued up
+and doubles as the heartbeat, and it holds what it sends an actor until the handler that sent it returns, so a
+frame's RAY units travel in one call per actor.
+
 Failures: the master knows every outstanding unit. The engine reports an actor as lost to the master when its
 event loop ends (a killed actor, a dead process, a lost node: Ray raises `RayActorError`), when it stops answering
-heartbeats (`heartbeat_timeout`), or when one message keeps it busy far longer than any unit should take
+its poll (`heartbeat_timeout`), or when one message keeps it busy far longer than any unit should take
 (`stall_timeout`); the master re-issues the lost actor's units, and duplicate tiles are dropped by unit id, so
 the frame is bitwise that of a fault-free render. A frame whose actors are all lost raises `RenderFailed`. The next
 render starts a whole troupe again.
@@ -33,8 +38,7 @@ from typing import Callable
 
 import numpy as np
 import ray
-from ray.exceptions import GetTimeoutError, RayError
-from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
+from ray.exceptions import RayError
 
 from troupe.protocol import Message, MessageType, encode
 
@@ -42,7 +46,7 @@ from .local_engine import DEFAULT_TRACER, RenderResult, frame_result
 from .master import DEFAULT_HOPS, SAMPLES_PER_UNIT, TILE_SIZE, Master, RenderFailed, plan_frame
 from .payloads import scene_digest
 from .rasterizer import Rasterizer
-from .ray_hosting import ActorHost, MasterPost, RayChannel, host_versions
+from .ray_hosting import ActorHost, RayChannel, host_versions
 from .rendering_actor import neighbour_table
 from .scene_data import SceneData
 from .work import RenderSettings, TileResult
@@ -50,30 +54,26 @@ from .work import RenderSettings, TileResult
 log = logging.getLogger(__name__)
 
 # Why these times:
-# - Heartbeats are answered on a lane of their own, so a busy actor answers within one call that holds the GIL (an
-#   Embree query over one batch: milliseconds; a BVH build of a large scene: seconds). An actor that cannot answer
-#   for 30 s is frozen, partitioned from us or hung in native code. Ray notices a dead node by itself after about
-#   15 s (3 s health checks × 5 failures), so this is the backstop for what Ray cannot see.
+# - The master's poll of an actor is answered on a lane of its own, so a busy actor answers within one call that
+#   holds the GIL (an Embree query over one batch: milliseconds; a BVH build of a large scene: seconds). An actor
+#   that cannot answer for 30 s is frozen, partitioned from us or hung in native code. Ray notices a dead node by
+#   itself after about 15 s (3 s health checks × 5 failures), so this is the backstop for what Ray cannot see.
+# - A poll with nothing to bring answers after a tenth of that, so a silent actor has missed ten heartbeats before
+#   it is dropped, and an idle actor costs one round trip (about a millisecond of CPU) every 3 s.
 # - A unit is a fixed amount of work, and the units of one frame differ in cost by the scene's variance (sky
 #   against glossy interreflections), rarely by more than a few times. Ten times the slowest unit seen so far, and
 #   never less than a minute (so a first, slow unit or a large BVH build is not mistaken for a hang), is slow
 #   enough to be broken rather than unlucky; that actor's units are then worth re-issuing elsewhere.
-HEARTBEAT_INTERVAL = 0.5
 HEARTBEAT_TIMEOUT = 30.0
+HEARTBEATS_PER_TIMEOUT = 10
 STALL_FACTOR = 10.0
 STALL_FLOOR = 60.0
-_CHECK_INTERVAL = 0.2  # seconds between two looks at the actors' health
-# How long one collect from the post waits when nothing is queued. It returns as soon as a message arrives, so this
-# only sets how often an idle master wakes up (each wake-up is a round trip to the post).
-_MASTER_WAIT = 0.2
 _START_TIMEOUT = 120.0  # for every actor to be placed and answer (a fresh worker process imports numpy, embree)
 _STOP_GRACE = 3.0  # seconds the actors get to leave their event loops after SHUTDOWN before they are killed
-_POST_MARGIN = 30.0  # how much longer than its own timeout a collect from the post may take before it is lost
 # The Ray Client server forks one process per client, and that process sometimes dies during the fork (a gRPC race,
 # ray-project/ray#63202, a few per cent of connections); a new connection then usually succeeds.
 _CLIENT_START_RETRIES = 2
 
-HEAD_RESOURCE = "node:__internal_head__"
 VERSION_LABELS = {"python": "Python", "ray": "Ray", "troupe": "troupe", "protocol": "troupe wire protocol"}
 
 
@@ -128,11 +128,29 @@ def mismatch_from_ray(err: Exception, master: dict) -> VersionMismatch | None:
 
 
 @dataclass
-class _Watch:
-    """The heartbeat of one actor: the ping in flight (if any) and when it was sent."""
+class _Poll:
+    """The master's poll of one actor's outbox, in flight: its ObjectRef and when it was sent."""
 
-    ping: object = None
-    sent: float = 0.0
+    ref: object
+    sent: float
+
+
+class _BatchedChannel:
+    """A channel from the master to one ActorHost that gathers the master's messages into a batch until `flush`
+    sends it in one call: the master hands out a frame's units in one handler, and a Ray call costs about the same
+    whether it carries one message or a hundred. `unsent` is the engine's list of channels with a batch waiting."""
+
+    def __init__(self, handle, unsent: list[_BatchedChannel]):
+        self.handle, self.batch, self._unsent = handle, [], unsent
+
+    def send_bytes(self, data: bytes) -> None:
+        if not self.batch:
+            self._unsent.append(self)
+        self.batch.append(data)
+
+    def flush(self) -> None:
+        self.handle.deliver_all.remote(self.batch)
+        self.batch = []
 
 
 class RayEngine:
@@ -153,29 +171,29 @@ class RayEngine:
                  start_timeout: float = _START_TIMEOUT):
         if actors is not None and actors < 1:
             raise ValueError(f"actors must be at least 1, not {actors}")
-        if heartbeat_timeout <= HEARTBEAT_INTERVAL:
-            raise ValueError(f"heartbeat_timeout must exceed the heartbeat interval of {HEARTBEAT_INTERVAL} s")
+        if heartbeat_timeout <= 0:
+            raise ValueError(f"heartbeat_timeout must be positive, not {heartbeat_timeout}")
         self.address, self.requested_actors = address, actors
         self.tracer, self.topology, self.hops = tracer, topology, hops
         self.heartbeat_timeout, self.stall_timeout = heartbeat_timeout, stall_timeout
+        self._poll_wait = heartbeat_timeout / HEARTBEATS_PER_TIMEOUT
         self.runtime_env, self.start_timeout = runtime_env, start_timeout
         self._owns_ray = False
         self._hosts: dict[str, object] = {}  # actor name -> ActorHost handle
         self._runs: dict[str, object] = {}  # actor name -> the ObjectRef of its event loop
         self._where: dict[str, dict] = {}  # actor name -> its versions, host and node
-        self._post = None
         self._master: Master | None = None
         self._scene_ref = None
         self._scene_digest: str | None = None
         self._held: set[str] = set()  # actors that hold the current scene's reference
-        self._pending: deque[bytes] = deque()
-        self._reports: deque[bytes] = deque()
-        self._watch: dict[str, _Watch] = {}
+        self._pending: deque[bytes] = deque()  # collected from the actors, not yet handed to the master
+        self._reports: deque[bytes] = deque()  # the engine's own ERRORs to the master: actors it lost
+        self._polls: dict[str, _Poll] = {}
+        self._unsent: list[_BatchedChannel] = []
         self._reported: set[str] = set()
         self._renders = 0
         self._next_unit = 0
         self._slowest_unit = 0.0
-        self._next_check = 0.0
 
     # --- session ---
     def __enter__(self) -> RayEngine:
@@ -242,7 +260,6 @@ class RayEngine:
         # One CPU each; more actors than CPUs share them, so that all can be placed.
         per_actor = min(1.0, cpus / count)
         try:
-            self._post = MasterPost.options(scheduling_strategy=self._post_placement()).remote()
             names = [f"actor-{i}" for i in range(count)]
             options = {"num_cpus": per_actor, "scheduling_strategy": "SPREAD", "max_restarts": 0}
             if self.runtime_env:
@@ -254,13 +271,15 @@ class RayEngine:
             # Neighbours on the ring are, as far as possible, on the same host: most steals stay local.
             ring = sorted(names, key=lambda n: (self._where[n]["node"], int(n.split("-")[1])))
             table = neighbour_table(ring, self.topology)
+            now = time.monotonic()
             for name in names:
-                self._runs[name] = self._hosts[name].run.remote(self._hosts, self._post, table[name])
+                self._runs[name] = self._hosts[name].run.remote(self._hosts, table[name])
+                self._polls[name] = _Poll(self._hosts[name].collect.remote(self._poll_wait), now)
         except BaseException:
             self._stop_actors()
             raise
-        self._master = Master({n: RayChannel(h) for n, h in self._hosts.items()}, self._master_inbox)
-        self._watch = {n: _Watch() for n in names}
+        self._master = Master({n: _BatchedChannel(h, self._unsent) for n, h in self._hosts.items()},
+                              self._master_inbox)
         self._reported = set()
         self._held = set()
 
@@ -281,9 +300,6 @@ class RayEngine:
             self._next_unit += len(units)
             self._renders += 1
             self._slowest_unit = 0.0
-            now = time.monotonic()
-            for watch in self._watch.values():
-                watch.sent = now if watch.ping is None else watch.sent
             master = self._master
             live = list(self._hosts)
 
@@ -295,7 +311,9 @@ class RayEngine:
             master.start(render_id=self._renders, frame=frame, actors=live, settings=settings,
                          scene_hash=self._scene_digest, scene=scene_handle, units=units, steal=steal,
                          hops=self.hops, on_tile=observe)
-            master.event_loop(idle_timeout=_MASTER_WAIT)
+            # Between two messages the master waits in `_gather` for the actors' polls, which answer at least every
+            # poll wait: waking up more often would find nothing new.
+            master.event_loop(idle_timeout=self._poll_wait)
             if master.failure is not None:
                 if master.callback_error is not None:
                     raise master.callback_error
@@ -323,55 +341,58 @@ class RayEngine:
                 self._held.add(name)
         return {"object": digest, "meta": meta}
 
-    # --- the master's inbox: the post, and the actors' health ---
+    # --- the master's inbox: the actors' polls, and their health ---
     def _master_inbox(self, timeout: float) -> bytes | None:
-        now = time.monotonic()
-        if now >= self._next_check:
-            self._next_check = now + _CHECK_INTERVAL
-            self._check_actors(now)
-        if self._reports:
-            return self._reports.popleft()
-        # The master's handlers are short, so it only fetches mail once its mailbox is empty (timeout > 0): one
-        # round trip to the post per batch, not one per message.
-        if not self._pending and timeout > 0:
-            try:
-                self._pending.extend(ray.get(self._post.collect.remote(timeout), timeout=timeout + _POST_MARGIN))
-            except (RayError, GetTimeoutError) as err:
-                raise RenderFailed(f"frame {self._master.frame} failed: the master's post on the cluster is "
-                                   f"gone ({type(err).__name__}: {_first_line(err)})") from err
-        return self._pending.popleft() if self._pending else None
+        # The master calls its inbox between two handlers: what the last one sent goes out now.
+        while self._unsent:
+            self._unsent.pop().flush()
+        # The master's handlers are short, so it only fetches mail once its mailbox is empty (timeout > 0).
+        if not self._reports and not self._pending and timeout > 0:
+            self._gather(timeout)
+        for waiting in (self._reports, self._pending):
+            if waiting:
+                return waiting.popleft()
+        return None
 
-    def _check_actors(self, now: float) -> None:
-        watched = [n for n in self._master.live if n not in self._reported] if self._master else []
+    def _gather(self, timeout: float) -> None:
+        """Wait up to `timeout` seconds for any actor's poll to answer or its event loop to end; take in the
+        messages that came, poll again, and lose the actors that are gone, stalled or silent."""
+        watched = [n for n in self._master.live if n not in self._reported]
         if not watched:
             return
         runs = {self._runs[n]: n for n in watched}
-        ended, _ = ray.wait(list(runs), num_returns=len(runs), timeout=0)
-        for ref in ended:
-            self._lose(runs[ref], f"its event loop ended: {_outcome(ref)}")
-        pings = {self._watch[n].ping: n for n in watched if n not in self._reported and self._watch[n].ping}
-        answered, _ = ray.wait(list(pings), num_returns=len(pings), timeout=0) if pings else ([], [])
+        polls = {self._polls[n].ref: n for n in watched}
+        ready, _ = ray.wait([*runs, *polls], num_returns=1, timeout=timeout)
+        if ready:  # and whatever else is in by now, in one go
+            ready, _ = ray.wait([*runs, *polls], num_returns=len(runs) + len(polls), timeout=0)
+        for ref in ready:  # first: how an actor's event loop ended tells best why it is gone
+            if ref in runs:
+                self._lose(runs[ref], f"its event loop ended: {_outcome(ref)}")
+        now = time.monotonic()
         limit = self.stall_timeout or max(STALL_FLOOR, STALL_FACTOR * self._slowest_unit)
-        for ref in answered:
-            name = pings[ref]
-            self._watch[name].ping = None
-            try:
-                busy = ray.get(ref)["busy"]
-            except RayError as err:
-                self._lose(name, f"its heartbeat failed ({type(err).__name__}: {_first_line(err)})")
+        for ref in ready:
+            name = polls.get(ref)
+            if name is None:
                 continue
-            if busy > limit:
-                self._lose(name, f"stalled: one message has kept it busy for {busy:.1f} s (the limit is "
-                                 f"{limit:.1f} s)")
-        for name in watched:
-            watch = self._watch[name]
+            try:
+                answer = ray.get(ref)
+            except RayError as err:
+                if name not in self._reported:
+                    self._lose(name, f"its poll failed ({type(err).__name__}: {_first_line(err)})")
+                continue
+            self._pending.extend(answer["messages"])  # also from an actor just lost: its tiles are as good
             if name in self._reported:
                 continue
-            if watch.ping is not None and now - watch.sent > self.heartbeat_timeout:
-                self._lose(name, f"silent: no answer to a heartbeat for {now - watch.sent:.1f} s (the limit is "
+            if answer["busy"] > limit:
+                self._lose(name, f"stalled: one message has kept it busy for {answer['busy']:.1f} s (the limit "
+                                 f"is {limit:.1f} s)")
+                continue
+            self._polls[name] = _Poll(self._hosts[name].collect.remote(self._poll_wait), now)
+        for name in watched:
+            late = now - self._polls[name].sent - self._poll_wait
+            if name not in self._reported and late > self.heartbeat_timeout:
+                self._lose(name, f"silent: no answer to a heartbeat for {late:.1f} s (the limit is "
                                  f"{self.heartbeat_timeout:.1f} s)")
-            elif watch.ping is None and now - watch.sent >= HEARTBEAT_INTERVAL:
-                watch.ping, watch.sent = self._hosts[name].ping.remote(), now
 
     def _lose(self, name: str, why: str) -> None:
         """Tell the master that `name` is gone, and make sure it is: a silent actor that woke up later would
@@ -388,14 +409,6 @@ class RayEngine:
                                                                         "error": why})))
 
     # --- actors ---
-    def _post_placement(self):
-        """The post goes on the head node: the cluster does not outlive its head anyway (the GCS is there), so the
-        post adds no new way to fail, and it stays reachable for a Ray Client."""
-        head = next((n["NodeID"] for n in ray.nodes() if n["Alive"] and HEAD_RESOURCE in n["Resources"]), None)
-        if head is None:
-            raise RayEngineError("the Ray cluster reports no live head node")
-        return NodeAffinitySchedulingStrategy(head, soft=False)
-
     def _wait_for_actors(self, names: list[str]) -> dict[str, dict]:
         refs = {self._hosts[n].versions.remote(): n for n in names}
         ready, waiting = ray.wait(list(refs), num_returns=len(refs), timeout=self.start_timeout)
@@ -428,15 +441,16 @@ class RayEngine:
                     RayChannel(host).send_bytes(stop)
             if self._runs:
                 ray.wait(list(self._runs.values()), num_returns=len(self._runs), timeout=_STOP_GRACE)
-            for host in [*self._hosts.values(), *([self._post] if self._post is not None else [])]:
+            for host in self._hosts.values():
                 try:
                     ray.kill(host, no_restart=True)
                 except RayError:
                     pass  # already gone
-        for bookkeeping in (self._hosts, self._runs, self._where, self._watch, self._pending, self._reports):
+        for bookkeeping in (self._hosts, self._runs, self._where, self._polls, self._unsent, self._pending,
+                            self._reports):
             bookkeeping.clear()
         self._reported, self._held = set(), set()
-        self._post = self._master = None
+        self._master = None
 
 
 def _by_node(where: dict[str, dict]) -> dict[str, dict]:

@@ -1,32 +1,34 @@
-"""What runs inside Ray's worker processes: the host of one rendering actor, and the master's post office.
+"""What runs inside Ray's worker processes: the host of one rendering actor.
 
 `ActorHost` is a thin wrapper: it runs our own `RenderingActor`, unchanged, with our own mailbox and event loop,
 on a lane (a Ray concurrency group) of its own, while the other lanes keep receiving:
 
 - "loop": `run()`, the actor's event loop; it returns only after SHUTDOWN (or when the actor is killed).
-- "mail": `deliver(data)`, one thread, so the wire bytes from one sender arrive in the order they were sent; each
-  call only puts the bytes into the inbox that the event loop drains between two handlers. This is what lets a
-  TRANSFER that arrives while a RAY unit is being traced run before the next queued RAY, exactly as on the local
-  engine. `hold_scene` goes through this lane too, so it is always in place before the SCENE that names it.
-- "control": `ping()` and `versions()`, answered even while the event loop is busy tracing, for the master's
-  heartbeat and its connect-time version check.
+- "mail": `deliver(data)` and `deliver_all(batch)`, one thread, so the wire bytes from one sender arrive in the
+  order they were sent; each call only puts the bytes into the inbox that the event loop drains between two
+  handlers. This is what lets a TRANSFER that arrives while a RAY unit is being traced run before the next queued
+  RAY, exactly as on the local engine. `hold_scene` goes through this lane too, so it is always in place before
+  the SCENE that names it.
+- "control": `versions()`, for the master's connect-time version check, and `collect(wait)`, the master's long
+  poll for the messages this actor sent it, which is also its heartbeat; both are answered even while the event
+  loop is busy tracing.
 
 Every message between actors is the wire bytes of `troupe.protocol.encode`; Ray only carries `bytes`. The scene's
 arrays are the one exception: they live in Ray's object store (put once per scene hash by the engine; processes of
 one host map the same copy), and the SCENE message names them by hash.
 
-`MasterPost` holds the messages addressed to the master. The master is not a Ray actor (it runs in the caller's
-process, possibly a Ray Client far from the cluster), so actors post to it and the master collects them in
-batches with a long poll.
+The master is not a Ray actor (it runs in the caller's process, possibly a Ray Client far from the cluster), so
+messages to it wait in the sending host's outbox until the master collects them: a message to the master costs the
+actor no Ray call of its own, and one poll brings everything that queued up while the last one was on its way.
 """
 from __future__ import annotations
 
-import asyncio
 import importlib.metadata
 import os
 import platform
 import queue
 import socket
+import threading
 import time
 from typing import Callable
 
@@ -37,6 +39,12 @@ from troupe.protocol import PROTOCOL_VERSION, decode
 from .local_engine import load_object
 from .rendering_actor import RenderingActor
 from .scene_data import SceneData
+
+# How long the master's poll, once it has a message, waits for more while the event loop still has queued work (a
+# poll costs the master about half a millisecond of CPU, and one core of it serves the whole troupe). The master's
+# preview and its record of finished units lag by at most this; an event loop that runs out of work answers at
+# once, so the end of a frame is not held up.
+_LINGER = 0.2
 
 
 def host_versions() -> dict:
@@ -50,7 +58,7 @@ def host_versions() -> dict:
 
 
 class RayChannel:
-    """A Channel to a Ray actor that has a `deliver(bytes)` method (an ActorHost or the MasterPost)."""
+    """A Channel to an ActorHost."""
 
     def __init__(self, handle):
         self.handle = handle
@@ -61,27 +69,62 @@ class RayChannel:
         self.handle.deliver.remote(data)
 
 
-@ray.remote(concurrency_groups={"loop": 1, "mail": 1, "control": 1})
+class Outbox:
+    """An ActorHost's messages for the master until the master's next `collect`; the actor's "master" channel."""
+
+    def __init__(self):
+        self._messages: list[bytes] = []
+        self._idle = False  # the event loop has no queued work and waits for mail
+        self._changed = threading.Condition()  # guards both
+
+    def send_bytes(self, data: bytes) -> None:
+        with self._changed:
+            self._messages.append(data)
+            self._changed.notify()
+
+    def set_idle(self, idle: bool) -> None:
+        with self._changed:
+            self._idle = idle
+            if idle and self._messages:  # only a poll that holds messages waits for this
+                self._changed.notify()
+
+    def take(self, wait: float) -> list[bytes]:
+        """The messages queued, as soon as there are any and the event loop is idle (or `_LINGER` later); none if
+        none came within `wait` seconds."""
+        with self._changed:
+            if self._changed.wait_for(lambda: self._messages, timeout=wait):
+                self._changed.wait_for(lambda: self._idle, timeout=_LINGER)
+            messages, self._messages = self._messages, []
+        return messages
+
+
+# No task events: Ray would otherwise record every message as a task in the GCS (which keeps the last 100,000),
+# at a cost on each call and crowding the cluster's other work out of `ray list tasks` and the dashboard.
+@ray.remote(concurrency_groups={"loop": 1, "mail": 1, "control": 1}, enable_task_events=False)
 class ActorHost:
-    """Hosts one RenderingActor. The engine calls `run` once; everything else arrives through `deliver`."""
+    """Hosts one RenderingActor. The engine calls `run` once; everything else arrives through `deliver` and
+    `deliver_all`, and the master fetches what the actor sends it with `collect`."""
 
     def __init__(self, name: str, tracer: str):
         self.name = name
         self._tracer = tracer
         self._inbox: queue.SimpleQueue[bytes] = queue.SimpleQueue()
+        self._outbox = Outbox()
         self._scenes: dict[str, list] = {}  # scene hash -> [ObjectRef] of its arrays
         self._actor: RenderingActor | None = None
         # The heartbeat's view of the event loop: when the handler now running started (None while the loop
-        # waits for mail or has not started), and how many messages the loop has taken.
+        # waits for mail or has not started).
         self._busy_since: float | None = None
-        self._taken = 0
 
     @ray.method(concurrency_group="mail")
     def deliver(self, data: bytes) -> None:
-        if not isinstance(data, (bytes, bytearray)):
-            # Only wire bytes may reach the actor; anything else is dropped here, and counted there as bad.
-            data = b""
-        self._inbox.put(bytes(data))
+        self._put(data)
+
+    @ray.method(concurrency_group="mail")
+    def deliver_all(self, batch: list) -> None:
+        """Several messages from one sender in one call, in their order."""
+        for data in batch:
+            self._put(data)
 
     @ray.method(concurrency_group="mail")
     def hold_scene(self, digest: str, ref: list) -> None:
@@ -90,11 +133,12 @@ class ActorHost:
         self._scenes = {digest: ref}
 
     @ray.method(concurrency_group="control")
-    def ping(self) -> dict:
-        """How the event loop is doing: seconds inside the current handler (0 while it waits for mail) and
-        messages taken so far."""
+    def collect(self, wait: float) -> dict:
+        """The master's long poll: {"messages": `Outbox.take(wait)`, "busy": seconds inside the current handler
+        (0 while the event loop waits for mail)}."""
+        messages = self._outbox.take(wait)
         since = self._busy_since
-        return {"busy": time.monotonic() - since if since is not None else 0.0, "taken": self._taken}
+        return {"messages": messages, "busy": time.monotonic() - since if since is not None else 0.0}
 
     @ray.method(concurrency_group="control")
     def versions(self) -> dict:
@@ -102,26 +146,35 @@ class ActorHost:
                 "node": ray.get_runtime_context().get_node_id(), "pid": os.getpid()}
 
     @ray.method(concurrency_group="loop")
-    def run(self, peers: dict, master, neighbours: list[str]) -> dict:
-        """Run the actor's event loop until SHUTDOWN. `peers` maps actor names to ActorHost handles, `master` is
-        the MasterPost. Returns the actor's counters."""
+    def run(self, peers: dict, neighbours: list[str]) -> dict:
+        """Run the actor's event loop until SHUTDOWN. `peers` maps actor names to ActorHost handles. Returns the
+        actor's counters."""
         channels = {name: RayChannel(handle) for name, handle in peers.items() if name != self.name}
-        channels["master"] = RayChannel(master)
+        channels["master"] = self._outbox
         self._actor = RenderingActor(self.name, channels, self._receive, neighbours=neighbours,
                                      tracer_factory=load_object(self._tracer), open_scene=self._open_scene)
         self._actor.peers.update(channels)
         self._actor.event_loop()
         return dict(self._actor.counters)
 
+    def _put(self, data) -> None:
+        if not isinstance(data, (bytes, bytearray)):
+            # Only wire bytes may reach the actor; anything else is dropped here, and counted there as bad.
+            data = b""
+        self._inbox.put(bytes(data))
+
     def _receive(self, timeout: float) -> bytes | None:
         # The event loop calls its inbox before every handler, so the time since the last call returned is the
-        # time spent in the handler now running.
+        # time spent in the handler now running. It waits (timeout > 0) only when its mailbox is empty.
         self._busy_since = None
+        if timeout > 0:
+            self._outbox.set_idle(True)
         try:
             data = self._inbox.get(timeout=timeout) if timeout > 0 else self._inbox.get_nowait()
         except queue.Empty:
             data = None
-        self._taken += data is not None
+        if timeout > 0:
+            self._outbox.set_idle(False)
         self._busy_since = time.monotonic()
         return data
 
@@ -135,35 +188,3 @@ class ActorHost:
         if scene.get("digest") != handle.get("object"):
             raise LookupError(f"the scene bytes held on {self.name}'s host are not scene {handle.get('object')}")
         return SceneData.from_arrays(scene["arrays"], handle["meta"]), lambda: None
-
-
-@ray.remote(num_cpus=0)
-class MasterPost:
-    """The master's inbox on the cluster: actors `deliver` wire bytes, the master `collect`s them in batches."""
-
-    def __init__(self):
-        self._messages: asyncio.Queue[bytes] | None = None
-
-    def _queue(self) -> asyncio.Queue:
-        if self._messages is None:  # created on the actor's own event loop
-            self._messages = asyncio.Queue()
-        return self._messages
-
-    async def deliver(self, data: bytes) -> None:
-        self._queue().put_nowait(data)
-
-    async def collect(self, timeout: float, most: int = 1024) -> list[bytes]:
-        """Up to `most` messages: whatever is queued, else the first that arrives within `timeout` seconds."""
-        messages = self._queue()
-        batch = []
-        if messages.empty() and timeout > 0:
-            try:
-                batch.append(await asyncio.wait_for(messages.get(), timeout))
-            except asyncio.TimeoutError:
-                return batch
-        while not messages.empty() and len(batch) < most:
-            batch.append(messages.get_nowait())
-        return batch
-
-    async def ready(self) -> bool:
-        return True

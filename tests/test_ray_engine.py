@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import os
 import signal
+import threading
 import time
 from pathlib import Path
 
@@ -15,7 +16,7 @@ ray = pytest.importorskip("ray", reason="the Ray engine needs the cluster extra:
 
 from engine_doubles import PatternTracer, tiny_scene  # noqa: E402
 from ray.cluster_utils import Cluster  # noqa: E402
-from troupe.backend import ray_engine  # noqa: E402
+from troupe.backend import ray_engine, ray_hosting  # noqa: E402
 from troupe.backend.local_engine import LocalEngine  # noqa: E402
 from troupe.backend.master import RenderFailed, plan_frame  # noqa: E402
 from troupe.backend.ray_engine import RayEngine, VersionMismatch, mismatch_from_ray, version_differences  # noqa: E402
@@ -256,6 +257,43 @@ def test_version_differences_name_every_differing_host_and_both_values():
     mismatch = mismatch_from_ray(ray_says, master)
     assert isinstance(mismatch, VersionMismatch) and "Ray: the master has 2.60.0, the cluster 2.59.0" in str(mismatch)
     assert mismatch_from_ray(RuntimeError("connection refused"), master) is None
+
+
+def test_the_masters_messages_to_an_actor_leave_as_one_batch_in_order_between_two_handlers():
+    sent = []
+
+    class Host:  # stands in for an ActorHost's handle
+        class deliver_all:
+            remote = sent.append
+
+    unsent = []
+    channel = ray_engine._BatchedChannel(Host, unsent)
+    for data in (b"RAY 1", b"RAY 2", b"END_OF_FRAME"):
+        channel.send_bytes(data)
+    assert sent == [] and unsent == [channel]  # nothing leaves while the handler runs
+    unsent.pop().flush()
+    channel.send_bytes(b"RAY 3")
+    unsent.pop().flush()
+    assert sent == [[b"RAY 1", b"RAY 2", b"END_OF_FRAME"], [b"RAY 3"]] and unsent == []
+
+
+def test_an_actors_outbox_answers_the_poll_once_its_event_loop_runs_out_of_work():
+    outbox = ray_hosting.Outbox()
+    assert outbox.take(0.05) == []  # a heartbeat: nothing to bring
+    outbox.send_bytes(b"TILE 1")
+    outbox.send_bytes(b"TILE 2")
+    t0 = time.monotonic()
+    assert outbox.take(10.0) == [b"TILE 1", b"TILE 2"]
+    assert ray_hosting._LINGER <= time.monotonic() - t0 < 10.0  # still busy: it waited for more, not for the poll
+    outbox.set_idle(True)
+    outbox.send_bytes(b"TERMINATE")
+    t0 = time.monotonic()
+    assert outbox.take(10.0) == [b"TERMINATE"] and time.monotonic() - t0 < ray_hosting._LINGER
+    outbox.set_idle(False)
+    outbox.send_bytes(b"STATS")
+    threading.Timer(0.02, outbox.set_idle, (True,)).start()  # the event loop runs out of work meanwhile
+    t0 = time.monotonic()
+    assert outbox.take(10.0) == [b"STATS"] and time.monotonic() - t0 < ray_hosting._LINGER
 
 
 def _running(pid: int) -> bool:
