@@ -210,7 +210,7 @@ def tracer_series(renderer: str, scene, args, refs: dict) -> list[dict]:
 
 PAPER_CSV = RESULTS / "error_vs_time-paper.csv"
 PAPER_RESOLUTION = (128, 96)
-PAPER_SPP, PAPER_THRESHOLDS, PAPER_REFERENCE_SPP = [8, 32, 128, 512], [0.1, 0.06, 0.035], 1024
+PAPER_SPP, PAPER_THRESHOLDS, PAPER_REFERENCE_SPP = [8, 32, 128, 512], [0.25, 0.15, 0.1, 0.06, 0.035], 1024
 PAPER_TARGETS = (1e-2, 3e-3)
 
 

@@ -109,6 +109,15 @@ def actor_processes(home: Path, marker: str = "multiprocessing.spawn") -> list[s
     return found
 
 
+def processes_left_after_exit(home: Path, grace: float = 5.0) -> list[str]:
+    """`actor_processes(home, "multiprocessing")` once they have had `grace` seconds to go: the resource tracker
+    leaves only after it reads the end of its pipe from the exited Blender, and cleans up what it tracked."""
+    deadline = time.monotonic() + grace
+    while (left := actor_processes(home, "multiprocessing")) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    return left
+
+
 def read_rgb(path: Path) -> np.ndarray:
     with OpenEXR.File(str(path)) as exr:
         channels = exr.channels()
@@ -257,7 +266,7 @@ def test_f12_in_the_interface_renders_the_image(home, scene_file, display, tmp_p
     finally:
         closed = gui.quit()
     assert closed
-    assert actor_processes(home, "multiprocessing") == []
+    assert processes_left_after_exit(home) == []
     assert (ARTIFACTS / "blender-f12.png").stat().st_size > 10_000
 
 
@@ -280,4 +289,4 @@ def test_esc_in_the_interface_stops_the_render_and_no_actor_remains(home, scene_
     finally:
         closed = gui.quit()
     assert closed
-    assert actor_processes(home, "multiprocessing") == []
+    assert processes_left_after_exit(home) == []
