@@ -10,17 +10,17 @@ each tile's error is estimated from its two half-buffers (`relative_error`) and 
 each tile should end with; a tile that has them (its error is below its tolerance) receives no more work, every
 other tile gets its next sample range, at most doubling its samples per round.
 
-**The estimator.** The even and the odd samples of a pixel are two independent estimates of its value, so with
-n_e even and n_o odd samples and means e and o, (e − o)² n_e n_o / n² estimates the variance of the pixel's mean
-(((e − o) / 2)² when n_e = n_o). With the Sobol sampler the two halves are still unbiased but not independent:
-samples 2k and 2k + 1 are a stratified pair, whose errors partly cancel in the full mean, so the estimate errs
-high, towards more samples; the decisions remain a pure function of the sums. A tile's error e is the root mean, over its pixels and channels, of that variance
-divided by (mean² + floor²): a relative error, so a bright and a dim region are judged alike, with a floor for
-dark pixels, where a relative error means nothing. The floor is the mean value of the whole image after round 0,
-so a threshold means the same at any exposure; on the Cornell box it is about 0.1, close to the √1e-2 by which
-`relative_mse` (benchmarks/anchors.py) floors its denominator, so e² estimates the tile's share of that metric.
-The pixel's own noisy mean in the denominator makes e high by about 1.5 δ² (δ: the relative noise of a pixel's
-mean; 2 % at δ = 12 %), which errs towards more samples.
+**The estimator.** The even and the odd samples of a pixel are two independent estimates of its value, so with n_e
+even and n_o odd samples and means e and o, (e − o)² n_e n_o / n² estimates the variance of the pixel's mean (((e
+− o) / 2)² when n_e = n_o). With the Sobol sampler the two halves are still unbiased but not independent: samples
+2k and 2k + 1 are a stratified pair, whose errors partly cancel in the full mean, so the estimate errs high,
+towards more samples; the decisions remain a pure function of the sums. A tile's error e is the root mean, over
+its pixels and channels, of that variance divided by (mean² + floor²): a relative error, so a bright and a dim
+region are judged alike, with a floor for dark pixels, where a relative error means nothing. The floor is the mean
+value of the whole image after round 0, so a threshold means the same at any exposure; on the Cornell box it is
+about 0.1, close to the √1e-2 by which `relative_mse` (benchmarks/anchors.py) floors its denominator, so e²
+estimates the tile's share of that metric. The pixel's own noisy mean in the denominator makes e high by about 1.5
+δ² (δ: the relative noise of a pixel's mean; 2 % at δ = 12 %), which errs towards more samples.
 
 **The allocation.** With σ = e √n (the tile's error per sample) and c its rays per path (its cost; rays, unlike
 seconds, are a pure function of the samples), the image's relative MSE mean(σ² / n) for a given cost Σ c n is

@@ -178,7 +178,8 @@ def _render(args) -> int:
             raise UsageError(str(err)) from None
     write_exr(args.output, result.image, {
         "troupeVersion": version(), "scene": str(path), "samples": args.spp, "maxDepth": args.max_depth,
-        "seed": args.seed, "sampler": args.sampler, "frame": args.frame, "actors": result.actors, "renderSeconds": result.seconds,
+        "seed": args.seed, "sampler": args.sampler, "frame": args.frame, "actors": result.actors,
+        "renderSeconds": result.seconds,
         "loadBalancing": "steal" if args.steal else "none", **_adaptive_metadata(args, result)},
         {"albedo": ("RGB", result.albedo), "normal": ("XYZ", result.normal)} if args.passes else None)
     if args.png:

@@ -54,7 +54,8 @@ def settings_from_wire(value: object) -> RenderSettings:
     if not isinstance(value, dict) or not all(_is_int(value.get(k)) for k in fields):
         raise PayloadError(f"render settings need integer {', '.join(fields)}, not {value!r:.120}")
     if value.get("sampler") not in SAMPLERS:
-        raise PayloadError(f"render settings need a sampler, one of {', '.join(SAMPLERS)}, not {value.get('sampler')!r:.40}")
+        raise PayloadError(f"render settings need a sampler, one of {', '.join(SAMPLERS)}, "
+                           f"not {value.get('sampler')!r:.40}")
     return RenderSettings(**{k: int(value[k]) for k in fields}, sampler=value["sampler"])
 
 

@@ -5,7 +5,8 @@
 Renders with the local engine (all cores by default): the white furnace (1024 spp), the plane under a rect light
 (1024 spp) against its closed form, the Cornell box at 64 spp against Mitsuba 3's 16384-spp reference (mean per
 channel), and relative MSE at 64, 256 and 1024 spp on five windows of the Cornell box (light, shadow, both walls,
-a box), whose ratio an unbiased renderer keeps at (1/64 + 1/16384) / (1/1024 + 1/16384) ≈ 15.06.
+a box) with independent random numbers (`--sampler independent`), whose ratio an unbiased renderer keeps at
+(1/64 + 1/16384) / (1/1024 + 1/16384) ≈ 15.06; the default Sobol sampler's errors fall at least that fast.
 """
 from __future__ import annotations
 
@@ -36,10 +37,11 @@ def main(argv: list[str] | None = None) -> None:
     start = time.perf_counter()
     reference = read_exr(REFERENCE)[0].astype(np.float64)
     with LocalEngine(actors=args.actors) as engine:
-        def render(name, spp, max_depth=6, seed=0):
+        def render(name, spp, max_depth=6, seed=0, sampler="sobol"):
             scene = load_usd(scene_path(name))
             width, height = scene.camera.resolution
-            return engine.render(scene, RenderSettings(width, height, spp, max_depth, seed)).image.astype(np.float64)
+            settings = RenderSettings(width, height, spp, max_depth, seed, sampler)
+            return engine.render(scene, settings).image.astype(np.float64)
 
         furnace = render("furnace", 1024, max_depth=-1)[16:48, 16:48]
         print(f"white furnace, 1024 spp: mean {furnace.mean():.5f} (expected 1, error "
@@ -50,10 +52,12 @@ def main(argv: list[str] | None = None) -> None:
         expected = rect_plane_expected_radiance()
         print(f"plane under a rect light, 1024 spp: centre {centre:.5f}, closed form {expected:.5f} "
               f"(error {abs(centre / expected - 1) * 100:.3f} %)")
-        cornell = {spp: render("cornell", spp, seed=11) for spp in (64, 256, 1024)}
-    ours, theirs = cornell[64].mean(axis=(0, 1)), reference.mean(axis=(0, 1))
-    print("Cornell box, 64 spp, mean per channel against Mitsuba 3 (16384 spp): "
-          + ", ".join(f"{c} {100 * (o / t - 1):+.3f} %" for c, o, t in zip("RGB", ours, theirs)))
+        cornell = {spp: render("cornell", spp, seed=11, sampler="independent") for spp in (64, 256, 1024)}
+        cornell_mean = render("cornell", 64)
+    theirs = reference.mean(axis=(0, 1))
+    for label, image in (("Sobol, seed 0", cornell_mean), ("independent, seed 11", cornell[64])):
+        print(f"Cornell box, 64 spp ({label}), mean per channel against Mitsuba 3 (16384 spp): "
+              + ", ".join(f"{c} {100 * (o / t - 1):+.3f} %" for c, o, t in zip("RGB", image.mean(axis=(0, 1)), theirs)))
     errors = {spp: np.mean([relative_mse(image[y0:y1, x0:x1], reference[y0:y1, x0:x1])
                             for x0, y0, x1, y1 in WINDOWS]) for spp, image in cornell.items()}
     print("Cornell box relMSE on five windows: " + ", ".join(f"{spp} spp {e:.3e}" for spp, e in errors.items()))
