@@ -48,8 +48,9 @@ class BackendConfig:
     address: str
 
 
-def render_settings(scene):
-    """The scene's Troupe settings as the backend's RenderSettings (Cycles' bounces → Mitsuba's max depth)."""
+def render_settings(scene, features: bool = False):
+    """The scene's Troupe settings as the backend's RenderSettings (Cycles' bounces → Mitsuba's max depth);
+    `features`: gather the denoising features, for the view layer's Denoising Data passes."""
     from troupe.backend.work import RenderSettings
 
     render, props = scene.render, scene.troupe
@@ -58,7 +59,7 @@ def render_settings(scene):
     return RenderSettings(width=max(1, int(render.resolution_x * scale)),
                           height=max(1, int(render.resolution_y * scale)),
                           spp=props.samples, max_depth=props.max_bounces + 2, seed=props.seed,
-                          sampler=props.sampler.lower())
+                          sampler=props.sampler.lower(), features=features)
 
 
 def worker_python() -> str:
@@ -292,7 +293,8 @@ class Session:
         scene = depsgraph.scene
         props = scene.troupe
         frame = scene.frame_current
-        settings = render_settings(scene)
+        passes = bool(depsgraph.view_layer.troupe.denoising_store_passes)
+        settings = render_settings(scene, features=passes)
         engine.update_stats("", "Troupe | Exporting the scene")
         exported = export_depsgraph(depsgraph)
         scene_data = load_stage(exported.stage, f"scene '{scene.name}' at frame {frame}")
@@ -305,7 +307,6 @@ class Session:
         with _plain_main():
             backend.start()
         _lower_priority(getattr(backend, "pids", []))
-        passes = depsgraph.view_layer.troupe.denoising_store_passes
         if passes:  # the render result holds only Combined unless the engine adds its passes, as Cycles does
             for name, channels, chan_id, _ in DENOISING_PASSES:
                 engine.add_pass(name, channels, chan_id, layer=depsgraph.view_layer.name)

@@ -147,7 +147,7 @@ def _render(args) -> int:
         logging.getLogger("troupe").warning("%s", warning)
     width, height = args.resolution or tuple(scene.camera.resolution)
     settings = RenderSettings(width, height, spp=args.spp, max_depth=args.max_depth, seed=args.seed,
-                              sampler=args.sampler)
+                              sampler=args.sampler, features=args.passes)
     for output in filter(None, (args.output, args.png)):  # checked first, so that no render is lost
         try:
             output.parent.mkdir(parents=True, exist_ok=True)

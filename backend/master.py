@@ -103,7 +103,7 @@ class Master(Actor):
         self.steal, self.hops, self.on_tile = steal, hops, on_tile
         self.live = list(actors)
         self.lost: list[str] = []
-        self.rasterizer = Rasterizer(settings.width, settings.height, settings.spp, units)
+        self.rasterizer = Rasterizer(settings.width, settings.height, settings.spp, units, settings.features)
         self.round = 0
         self.asked: set[str] = set()
         self.ready: dict[str, dict] = {}

@@ -10,8 +10,8 @@ running. The shapes, by message type:
     HELLO (reply)      {"render", "hash", "load", "bvh", "bvh_built"}: the actor holds the scene and its BVH;
                        "bvh_built" is true where it built the BVH anew for this SCENE
     RAY                a work unit: [unit_id, frame, x0, y0, x1, y1, s0, s1]
-    TILE               {"unit", "even", "odd", "seconds", "rays", "albedo", "normal"}; the denoising features
-                       "albedo" and "normal" may be left out (then zero)
+    TILE               {"unit", "even", "odd", "seconds", "rays", "albedo"?, "normal"?}; the denoising features
+                       "albedo" and "normal" travel only when the frame's settings ask for them
     END_OF_FRAME       {"frame", "round", "steal", "hops", "lost"}
     STEAL              {"thief", "frame", "ticket", "hops", "direction", "lost"}
     TRANSFER           {"frame", "ticket", "units"}: an empty list of units says the steal failed
@@ -46,7 +46,8 @@ def unit_from_wire(value: object) -> WorkUnit:
 
 def settings_to_wire(settings: RenderSettings) -> dict:
     return {"width": settings.width, "height": settings.height, "spp": settings.spp,
-            "max_depth": settings.max_depth, "seed": settings.seed, "sampler": settings.sampler}
+            "max_depth": settings.max_depth, "seed": settings.seed, "sampler": settings.sampler,
+            "features": settings.features}
 
 
 def settings_from_wire(value: object) -> RenderSettings:
@@ -56,12 +57,17 @@ def settings_from_wire(value: object) -> RenderSettings:
     if value.get("sampler") not in SAMPLERS:
         raise PayloadError(f"render settings need a sampler, one of {', '.join(SAMPLERS)}, "
                            f"not {value.get('sampler')!r:.40}")
-    return RenderSettings(**{k: int(value[k]) for k in fields}, sampler=value["sampler"])
+    if not isinstance(value.get("features"), bool):
+        raise PayloadError(f"render settings need features, true or false, not {value.get('features')!r:.40}")
+    return RenderSettings(**{k: int(value[k]) for k in fields}, sampler=value["sampler"], features=value["features"])
 
 
 def tile_to_wire(tile: TileResult) -> dict:
-    return {"unit": unit_to_wire(tile.unit), "even": tile.even, "odd": tile.odd,
-            "seconds": float(tile.seconds), "rays": int(tile.rays), "albedo": tile.albedo, "normal": tile.normal}
+    value = {"unit": unit_to_wire(tile.unit), "even": tile.even, "odd": tile.odd, "seconds": float(tile.seconds),
+             "rays": int(tile.rays)}
+    if tile.albedo is not None:
+        value.update(albedo=tile.albedo, normal=tile.normal)
+    return value
 
 
 def tile_from_wire(value: object) -> TileResult:

@@ -17,7 +17,8 @@ from .work import TileResult, WorkUnit
 @dataclass
 class FrameImage:
     """A finished frame: the image, the two half-buffers (means over even and over odd samples) and the denoising
-    features (means over all samples of the first hit's albedo and world-space shading normal)."""
+    features (means over all samples of the first hit's albedo and world-space shading normal; None unless the
+    frame's settings asked for them)."""
 
     image: np.ndarray  # (H, W, 3) float32
     even: np.ndarray  # (H, W, 3) float32
@@ -38,10 +39,12 @@ class FrameImage:
 class Rasterizer:
     """Collects the tiles of one frame's units. `add` drops duplicates and units outside the frame."""
 
-    def __init__(self, width: int, height: int, spp: int, units: list[WorkUnit]):
+    def __init__(self, width: int, height: int, spp: int, units: list[WorkUnit], features: bool = False):
+        """`features`: sum the tiles' denoising features too (a tile without them counts as zero)."""
         self.width, self.height, self.spp = width, height, spp
         self._acc = np.zeros((2, height, width, 3), np.float64)  # even, odd: the ordered, finished sums
-        self._features = np.zeros((2, height, width, 3), np.float64)  # albedo, normal: summed in the same order
+        # albedo, normal: summed in the same order
+        self._features = np.zeros((2, height, width, 3), np.float64) if features else None
         self._done = np.zeros((height, width), np.int64)  # samples included in _acc, per pixel
         self._rects: dict[tuple[int, int, int, int], list[int]] = {}  # rectangle -> its s0 values, ascending
         self._unit_rect: dict[int, WorkUnit] = {}
@@ -71,15 +74,19 @@ class Rasterizer:
         self._received.add(unit.unit_id)
         even, odd = self._finite(tile.even), self._finite(tile.odd)
         rect = (unit.x0, unit.y0, unit.x1, unit.y1)
-        self._waiting[rect][unit.s0] = TileResult(unit, even, odd, albedo=self._finite(tile.albedo),
-                                                  normal=self._finite(tile.normal))
+        kept = TileResult(unit, even, odd)
+        if self._features is not None:
+            kept.albedo, kept.normal = (np.zeros_like(even) if v is None else self._finite(v)
+                                        for v in (tile.albedo, tile.normal))
+        self._waiting[rect][unit.s0] = kept
         starts, waiting = self._rects[rect], self._waiting[rect]
         while self._next[rect] < len(starts) and starts[self._next[rect]] in waiting:
             ready = waiting.pop(starts[self._next[rect]])
             self._acc[0, unit.y0:unit.y1, unit.x0:unit.x1] += ready.even
             self._acc[1, unit.y0:unit.y1, unit.x0:unit.x1] += ready.odd
-            self._features[0, unit.y0:unit.y1, unit.x0:unit.x1] += ready.albedo
-            self._features[1, unit.y0:unit.y1, unit.x0:unit.x1] += ready.normal
+            if self._features is not None:
+                self._features[0, unit.y0:unit.y1, unit.x0:unit.x1] += ready.albedo
+                self._features[1, unit.y0:unit.y1, unit.x0:unit.x1] += ready.normal
             self._done[unit.y0:unit.y1, unit.x0:unit.x1] += ready.unit.samples
             self._next[rect] += 1
         return True
@@ -104,6 +111,8 @@ class Rasterizer:
         image = ((self._acc[0] + self._acc[1]) / self.spp).astype(np.float32)
         even = (self._acc[0] / n_even).astype(np.float32)
         odd = (self._acc[1] / n_odd).astype(np.float32) if n_odd else np.zeros_like(even)
+        if self._features is None:
+            return FrameImage(image, even, odd)
         albedo, normal = (self._features / self.spp).astype(np.float32)
         return FrameImage(image, even, odd, albedo, normal)
 

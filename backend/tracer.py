@@ -160,26 +160,30 @@ class PathTracer:
         keys = rng.path_keys(s.seed, unit.frame, py * s.width + px, sample)
         # Column by column, as the wavefront's vectors are: paths are written and pixels summed one channel at a time.
         radiance = np.zeros((len(px), 3), order="F")
-        albedo = np.zeros((len(px), 3), order="F")
-        normal = np.zeros((len(px), 3), order="F")
+        features = (np.zeros((len(px), 3), order="F"), np.zeros((len(px), 3), order="F")) if s.features else None
         rays = 0
         if s.max_depth != 0:
-            rays = self._trace_paths(px, py, keys, radiance, albedo, normal)
+            rays = self._trace_paths(px, py, keys, radiance, features)
         if not np.isfinite(radiance).all():
             finite = np.isfinite(radiance).all(axis=1)
             self.nonfinite_paths += int((~finite).sum())
             radiance[~finite] = 0.0
-        # OIDN, behind Blender's Denoise node, takes albedo in [0, 1]; NaN (a non-finite emitter seen) becomes 0.
-        np.clip(np.nan_to_num(albedo, copy=False, nan=0.0), 0.0, 1.0, out=albedo)
         even, odd = _split_sums(radiance, unit.s0, w, h, spp)
-        return TileResult(unit=unit, even=even, odd=odd, seconds=time.perf_counter() - start, rays=rays,
-                          albedo=_pixel_sums(albedo, w, h, spp), normal=_pixel_sums(normal, w, h, spp))
+        tile = TileResult(unit=unit, even=even, odd=odd, rays=rays)
+        if features is not None:
+            albedo, normal = features
+            # OIDN, behind Blender's Denoise node, takes albedo in [0, 1]; NaN (a non-finite emitter seen) becomes 0.
+            np.clip(np.nan_to_num(albedo, copy=False, nan=0.0), 0.0, 1.0, out=albedo)
+            tile.albedo, tile.normal = _pixel_sums(albedo, w, h, spp), _pixel_sums(normal, w, h, spp)
+        tile.seconds = time.perf_counter() - start
+        return tile
 
-    def _trace_paths(self, px, py, keys, radiance, albedo, normal) -> int:
-        """Writes each path's radiance into `radiance` (zero on entry) and its first hit's denoising features, as
-        Cycles defines them, into `albedo` (what the camera ray sees emitted — lights, the world, emissive
-        surfaces — plus the surface's diffuse albedo and specular F0, unclipped) and `normal` (the world-space shading
-        normal, facing the camera; 0 where the ray escapes)."""
+    def _trace_paths(self, px, py, keys, radiance, features) -> int:
+        """Writes each path's radiance into `radiance` (zero on entry) and, when `features` is (albedo, normal)
+        rather than None, its first hit's denoising features, as Cycles defines them, into those: `albedo` (what
+        the camera ray sees emitted — lights, the world, emissive surfaces — plus the surface's diffuse albedo and
+        specular F0, unclipped) and `normal` (the world-space shading normal, facing the camera; 0 where the ray
+        escapes)."""
         lights, eps, sampler = self.lights, self.epsilon, self.sampler
         max_depth = self.settings.max_depth
         lens = self.camera.lens_radius > 0
@@ -223,8 +227,8 @@ class PathTracer:
                 pdf = lights.pdf_mesh_hit(prim[glowing], d_glowing, t[glowing])
                 weight = mis(bsdf_pdf[glowing], pdf)
                 add_rows(gathered, glowing, take_rows(beta, glowing) * emitted * weight[:, None])
-            if depth == 0:
-                albedo[...] = gathered  # camera rays: everything gathered so far is emission seen at full weight
+            if depth == 0 and features is not None:
+                features[0][...] = gathered  # camera rays: all gathered so far is emission seen at full weight
 
             last = 0 < max_depth <= depth + 1
             if last and depth > 0:
@@ -263,8 +267,9 @@ class PathTracer:
             p_off = p + ng * eps
             dim = DIMS_CAMERA + DIMS_PER_BOUNCE * depth
             if depth == 0:
-                add_rows(albedo, alive, lobes.diffuse + lobes.f0)
-                put_rows(normal, alive, ns)
+                if features is not None:
+                    add_rows(features[0], alive, lobes.diffuse + lobes.f0)
+                    put_rows(features[1], alive, ns)
                 if last:
                     break
 

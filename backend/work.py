@@ -20,10 +20,15 @@ class RenderSettings:
     max_depth: int = 6  # Mitsuba's meaning: 1 renders only directly visible emitters, 2 direct lighting, ...
     seed: int = 0
     sampler: str = "sobol"  # one of SAMPLERS
+    # Whether tiles carry the first hit's denoising features (albedo, normal), which Blender's Denoising Data passes
+    # and `troupe render --passes` ask for; without them a TILE is half the bytes and a unit traces a little faster.
+    features: bool = False
 
     def __post_init__(self):
         if self.sampler not in SAMPLERS:
             raise ValueError(f"unknown sampler {self.sampler!r}; choose one of {', '.join(SAMPLERS)}")
+        if not isinstance(self.features, bool):
+            raise ValueError(f"features must be True or False, not {self.features!r}")
 
 
 @dataclass(frozen=True)
@@ -66,7 +71,8 @@ class TileResult:
 
     `even + odd` is the sum over all the unit's samples; the two halves are independent estimates of the same
     pixel, so their difference measures the noise without keeping second moments. `albedo` and `normal` are the
-    sums over all samples of the first hit's denoising features (see PathTracer.trace); zero if not given.
+    sums over all samples of the first hit's denoising features (see PathTracer.trace); None unless the frame's
+    settings ask for them.
     """
 
     unit: WorkUnit
@@ -76,12 +82,6 @@ class TileResult:
     rays: int = 0  # rays cast (primary, bounce and shadow), for statistics
     albedo: np.ndarray | None = None  # (h, w, 3) float32, sum over samples of the first hit's albedo
     normal: np.ndarray | None = None  # (h, w, 3) float32, sum over samples of the first hit's shading normal
-
-    def __post_init__(self):
-        if self.albedo is None:
-            self.albedo = np.zeros_like(self.even)
-        if self.normal is None:
-            self.normal = np.zeros_like(self.even)
 
     @property
     def sums(self) -> np.ndarray:

@@ -13,10 +13,13 @@ second = width × height × spp / seconds. What each time covers:
   the SCENE handshake, the whole frame protocol and the rasterizer.
 
 With --repeats N each measurement is the fastest of N rounds (the cores may be shared). The report also gives the
-parallel efficiency S_n / n = T_1 / (n T_n), and the actor runtime's overhead three ways: the 1-actor render
-against the same work units traced in this process with no actors at all, in wall time and in CPU time (workers
-plus master; CPU time stays meaningful when other work shares the cores, wall time does not); and as the actors
-account it, 1 − Σ trace time / (n × the tracing phase's wall time), which also counts idle time.
+parallel efficiency S_n / n = T_1 / (n T_n), and the actor runtime's overhead. The target is judged on the overhead
+paired by unit (`run_paired_overhead`, --overhead-rounds): how much slower each work unit traces inside an actor
+than in this process, with each unit's fastest of several rounds in each place, times the actor's own accounting of
+the time it does not trace and the frame's handshake and barrier. Pairing unit by unit makes the machine's drift
+cancel; on a shared VM the same render's time varies by 10 % and more from one run to the next, more than the 3 %
+to be measured. The end-to-end figures are given too: the 1-actor render against the same units traced in this
+process with no actors, in wall time and in CPU time (workers plus master).
 """
 from __future__ import annotations
 
@@ -140,6 +143,80 @@ def run_troupe(scene, settings, actors: int) -> dict:
             "mean": anchors.channel_means(result.image), "finite": bool(np.isfinite(result.image).all())}
 
 
+def _cores() -> list[int]:
+    return sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+
+
+def _pin(pid: int, cores: set[int]) -> None:
+    if cores and hasattr(os, "sched_setaffinity"):
+        os.sched_setaffinity(pid, cores)
+
+
+def run_paired_overhead(scene, settings, rounds: int) -> dict:
+    """The actor runtime's overhead, measured so that neither the machine's drift nor its cores' unequal speeds
+    count. Each round renders the frame on one actor, freshly started and warmed up, and then traces the same
+    units in this process, both on the same core, which changes from round to round (the master meanwhile on
+    another; the cores of a VM need not be equally fast: the one that takes the devices' interrupts, say); each
+    unit keeps its fastest trace time of all rounds in each place, so a burst of load from elsewhere lands on a few
+    units of one round rather than on a unit's every round. The parts:
+
+    - trace slowdown: Σ over units of the fastest trace time inside the actor / the same sum traced alone, − 1:
+      what running inside an actor process (shared-memory scene, the runtime's allocations) costs the tracing
+      itself, which the actor's own accounting cannot see;
+    - not tracing: the actor's own accounting, 1 − trace time / the tracing phase's wall time, in the same window
+      as the tracing, so drift cancels too: messages, decoding, waits for work and the barrier (median of rounds);
+    - the frame's handshake and barrier: the render's time outside its tracing phase (median of rounds).
+    """
+    from dataclasses import replace
+
+    from troupe.backend.local_engine import LocalEngine
+    from troupe.backend.master import plan_frame
+    from troupe.backend.tracer import PathTracer
+
+    def key(unit):
+        return unit.x0, unit.y0, unit.s0
+
+    in_actor: dict[tuple, float] = {}
+    alone: dict[tuple, float] = {}
+    not_tracing, frame_fixed = [], []
+    warm_up = replace(settings, spp=1)
+    tracer = PathTracer(scene, settings)
+    for unit in plan_frame(warm_up, frame=0):
+        tracer.trace(unit)
+    units = plan_frame(settings, frame=0)
+    cores = _cores()
+
+    def keep(tile, _rasterizer):
+        k = key(tile.unit)
+        in_actor[k] = min(in_actor.get(k, float("inf")), tile.seconds)
+
+    try:
+        for r in range(rounds):
+            core = {cores[r % len(cores)]} if len(cores) > 1 else set()
+            with LocalEngine(actors=1) as engine:
+                engine.start()
+                _pin(engine.pids[0], core)
+                _pin(0, set(cores) - core)
+                engine.render(scene, warm_up)
+                result = engine.render(scene, settings, on_tile=keep)
+            not_tracing.append(result.overhead)
+            frame_fixed.append((result.seconds - result.trace_seconds) / result.seconds)
+            _pin(0, core)
+            for unit in units:
+                k = key(unit)
+                alone[k] = min(alone.get(k, float("inf")), tracer.trace(unit).seconds)
+    finally:
+        _pin(0, set(cores))
+    slowdown = sum(in_actor.values()) / sum(alone[k] for k in in_actor) - 1.0
+    accounted = float(np.median(not_tracing))
+    fixed = float(np.median(frame_fixed))
+    # Render time = trace time (alone) × (1 + slowdown) / (1 − not tracing) / (1 − frame's fixed costs).
+    total = (1.0 + slowdown) / (1.0 - accounted) / (1.0 - fixed) - 1.0
+    return {"rounds": rounds, "units": len(units), "slowdown": slowdown, "not_tracing": accounted,
+            "frame_fixed": fixed, "total": total, "trace_alone_seconds": sum(alone.values()),
+            "trace_in_actor_seconds": sum(in_actor.values()), "pinned": len(cores) > 1}
+
+
 def _keep_fastest(best: dict, key: str, result: dict) -> None:
     if key not in best or result["seconds"] < best[key]["seconds"]:
         best[key] = result
@@ -210,9 +287,22 @@ def report(results: dict) -> str:
         efficiency = one["seconds"] / two["seconds"] / 2
         lines.append(f"| efficiency S_2/2 ≥ {TARGET_EFFICIENCY_2} | {efficiency:.3f} | "
                      f"{_verdict(efficiency >= TARGET_EFFICIENCY_2)} |")
-    for what, value in (("wall time", wall_overhead), ("CPU time", cpu_overhead)):
-        lines.append(f"| actor runtime overhead ≤ {TARGET_OVERHEAD * 100:g} % of render time (1 actor against the "
-                     f"tracer alone, {what}) | {value * 100:.1f} % | {_verdict(value <= TARGET_OVERHEAD)} |")
+    paired = results["paired_overhead"]
+    lines.append(f"| actor runtime overhead ≤ {TARGET_OVERHEAD * 100:g} % of render time (1 actor, paired by unit "
+                 f"over {paired['rounds']} rounds) | {paired['total'] * 100:.1f} % | "
+                 f"{_verdict(paired['total'] <= TARGET_OVERHEAD)} |")
+    pinned = "; actor and tracer alone on the same core, a different one each round" if paired["pinned"] else ""
+    lines += ["", f"The overhead paired by unit ({paired['units']} units, each unit's fastest of {paired['rounds']} "
+              f"rounds in each place{pinned}; see `run_paired_overhead`):", "",
+              "| trace inside the actor against alone | not tracing, by the actor's accounting (median) | the frame's "
+              "handshake and barrier, outside the tracing phase (median) | render time beyond the tracer alone |",
+              "|---:|---:|---:|---:|",
+              f"| {paired['slowdown'] * 100:+.1f} % ({paired['trace_in_actor_seconds']:.2f} s against "
+              f"{paired['trace_alone_seconds']:.2f} s) | {paired['not_tracing'] * 100:.1f} % | "
+              f"{paired['frame_fixed'] * 100:.1f} % | {paired['total'] * 100:.1f} % |", "",
+              "The end-to-end comparison, 1 actor against the tracer alone, each the fastest of the rounds (on a "
+              "shared machine its noise can exceed the target):", "",
+              f"- wall time: {wall_overhead * 100:.1f} %; CPU time (workers and master): {cpu_overhead * 100:.1f} %"]
     return "\n".join(lines)
 
 
@@ -225,10 +315,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--repeats", type=int, default=1, help="rounds of all measurements; each reports its fastest")
     parser.add_argument("--actors", type=int, nargs="+", default=None,
                         help="Troupe actor counts (default: 1, 2 and all cores)")
+    parser.add_argument("--overhead-rounds", type=int, default=5,
+                        help="rounds of the overhead measurement paired by unit")
     parser.add_argument("--json", type=Path, help="also write the measurements here")
     args = parser.parse_args(argv)
-    if args.repeats < 1 or args.spp < 1:
-        parser.error("--repeats and --spp must be at least 1")
+    if args.repeats < 1 or args.spp < 1 or args.overhead_rounds < 1:
+        parser.error("--repeats, --spp and --overhead-rounds must be at least 1")
 
     from troupe.backend.usd_loader import load_usd
     from troupe.backend.work import RenderSettings
@@ -259,6 +351,8 @@ def main(argv: list[str] | None = None) -> int:
             _keep_fastest(best, f"troupe-{n}", run_troupe(scene, settings, n))
     results.update({key: best[key] for key in ("mitsuba", "cycles", "tracer_alone")})
     results["troupe"] = [best[f"troupe-{n}"] for n in counts]
+    print(f"overhead paired by unit: {args.overhead_rounds} rounds", file=sys.stderr, flush=True)
+    results["paired_overhead"] = run_paired_overhead(scene, settings, args.overhead_rounds)
 
     results["load_average_end"] = list(os.getloadavg())
     if args.json:

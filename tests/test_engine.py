@@ -21,7 +21,7 @@ from troupe.backend.work import RenderSettings
 TESTS = Path(__file__).resolve().parent
 CORNELL = TESTS.parent / "scenes" / "cornell.usda"
 PATTERN = "engine_doubles:PatternTracer"
-SMALL = RenderSettings(48, 48, spp=8, max_depth=4, seed=3)
+SMALL = RenderSettings(48, 48, spp=8, max_depth=4, seed=3, features=True)
 UNITS = {"tile": 16, "samples_per_unit": 2}  # 36 units: enough for 7 actors to steal from one another
 
 
@@ -246,9 +246,14 @@ def test_a_killed_worker_units_are_reissued_and_the_image_is_identical(monkeypat
 def test_losing_every_worker_ends_the_frame_with_a_clear_error(monkeypatch):
     monkeypatch.setenv("TROUPE_TEST_DELAY", "0.02")
     with LocalEngine(actors=2, tracer=PATTERN) as engine:
+        killed = []
+
         def kill_all(tile, rasterizer):
-            for pid in engine.pids:
-                os.kill(pid, signal.SIGKILL)
+            # Once: a TILE read before the kill may come next, and by then the dead may be reaped (no such pid).
+            if not killed:
+                killed.extend(engine.pids)
+                for pid in killed:
+                    os.kill(pid, signal.SIGKILL)
 
         with pytest.raises(RenderFailed, match="every actor was lost"):
             render_within(60, engine, tiny_scene(), SMALL, on_tile=kill_all, **UNITS)

@@ -13,7 +13,7 @@ from troupe.backend.local_engine import LocalEngine
 from troupe.backend.tracer import PathTracer
 from troupe.backend.work import RenderSettings
 
-SETTINGS = RenderSettings(24, 24, spp=4, max_depth=3, seed=5)
+SETTINGS = RenderSettings(24, 24, spp=4, max_depth=3, seed=5, features=True)
 UNITS = {"tile": 8, "samples_per_unit": 2}
 ACTORS = ["actor-0", "actor-1"]
 EVERY_GROUP = {"geometry", "materials", "lights", "camera"}

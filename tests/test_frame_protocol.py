@@ -220,11 +220,11 @@ def test_silence_names_one_actor_holding_work_once_it_is_far_longer_than_a_unit(
     assert len(hung) == 1 and hung[0] in troupe.master.outstanding()
 
 
-def test_render_settings_cross_the_wire_with_their_sampler():
+def test_render_settings_cross_the_wire_with_their_sampler_and_features():
     from troupe.backend.payloads import PayloadError, settings_from_wire, settings_to_wire
 
-    for sampler in ("sobol", "independent"):
-        settings = RenderSettings(64, 32, spp=8, max_depth=4, seed=3, sampler=sampler)
+    for sampler, features in (("sobol", False), ("independent", True)):
+        settings = RenderSettings(64, 32, spp=8, max_depth=4, seed=3, sampler=sampler, features=features)
         assert settings_from_wire(decode(encode(Message(M.SCENE, "master", settings_to_wire(settings)))).payload) \
             == settings
     wire = settings_to_wire(RenderSettings(64, 32))
@@ -234,3 +234,8 @@ def test_render_settings_cross_the_wire_with_their_sampler():
         settings_from_wire({k: v for k, v in wire.items() if k != "sampler"})
     with pytest.raises(ValueError, match="unknown sampler 'halton'"):
         RenderSettings(64, 32, sampler="halton")
+    for features in (1, "yes", None):
+        with pytest.raises(PayloadError, match="features"):
+            settings_from_wire({**wire, "features": features})
+    with pytest.raises(ValueError, match="features must be True or False"):
+        RenderSettings(64, 32, features=1)

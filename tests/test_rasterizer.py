@@ -25,8 +25,8 @@ def tiles(seed=0):
     return units, [TileResult(u, values(u), values(u)) for u in units]
 
 
-def raster(units, arriving):
-    r = Rasterizer(SETTINGS.width, SETTINGS.height, SETTINGS.spp, units)
+def raster(units, arriving, features=False):
+    r = Rasterizer(SETTINGS.width, SETTINGS.height, SETTINGS.spp, units, features)
     for tile in arriving:
         assert r.add(tile)
     return r
@@ -86,9 +86,9 @@ def test_denoising_features_are_means_over_all_samples_in_the_same_fixed_order()
         shape = t.even.shape
         t.albedo = (rng.random(shape) * np.exp2(rng.integers(0, 60, shape))).astype(np.float32)
         t.normal = rng.standard_normal(shape).astype(np.float32)
-    first = raster(units, all_tiles).result()
+    first = raster(units, all_tiles, features=True).result()
     shuffled = all_tiles[::-1]
-    again = raster(units, shuffled).result()
+    again = raster(units, shuffled, features=True).result()
     assert np.array_equal(again.albedo, first.albedo) and np.array_equal(again.normal, first.normal)
     albedo = np.zeros((12, 20, 3))
     for t in all_tiles:
@@ -97,19 +97,22 @@ def test_denoising_features_are_means_over_all_samples_in_the_same_fixed_order()
     assert first.albedo.dtype == first.normal.dtype == np.float32
 
 
-def test_tiles_without_features_give_zero_features_and_a_tile_payload_round_trips_them():
+def test_features_are_summed_only_when_asked_for_and_a_tile_payload_carries_them_only_when_it_has_them():
     from troupe.backend.payloads import PayloadError, tile_from_wire, tile_to_wire
 
     units, all_tiles = tiles(4)
-    assert not raster(units, all_tiles).result().albedo.any()
+    assert "albedo" not in tile_to_wire(all_tiles[0]) and tile_from_wire(tile_to_wire(all_tiles[0])).albedo is None
+    unasked = raster(units, all_tiles).result()
+    assert unasked.albedo is None and unasked.normal is None
+    asked = raster(units, all_tiles, features=True).result()  # a tile without features counts as zero
+    assert asked.albedo.shape == (12, 20, 3) and not asked.albedo.any() and not asked.normal.any()
     tile = all_tiles[0]
     tile.albedo = np.full_like(tile.even, 0.5)
     tile.normal = np.full_like(tile.even, -1.0)
+    assert raster(units, all_tiles).result().albedo is None  # not asked for: ignored
     back = tile_from_wire(tile_to_wire(tile))
     assert np.array_equal(back.albedo, tile.albedo) and np.array_equal(back.normal, tile.normal)
     payload = tile_to_wire(tile)
-    del payload["albedo"], payload["normal"]  # an older sender: the features are zero
-    assert not tile_from_wire(payload).albedo.any()
     payload["normal"] = np.zeros((1, 1, 3), np.float32)
     with pytest.raises(PayloadError, match="normal must be"):
         tile_from_wire(payload)

@@ -23,7 +23,7 @@ from troupe.backend.ray_engine import RayEngine, VersionMismatch, mismatch_from_
 from troupe.backend.work import RenderSettings  # noqa: E402
 
 TESTS = Path(__file__).resolve().parent
-SETTINGS = RenderSettings(64, 64, spp=8, max_depth=6, seed=5)
+SETTINGS = RenderSettings(64, 64, spp=8, max_depth=6, seed=5, features=True)
 # 512 small units: every actor still holds many of them when it is killed a few tiles into the frame.
 UNITS = {"tile": 8, "samples_per_unit": 1}
 N_UNITS = len(plan_frame(SETTINGS, 0, **UNITS))

@@ -240,13 +240,17 @@ def test_a_shaped_sphere_light_is_a_spot(tmp_path):
 
 
 def test_first_hit_features_are_the_material_the_world_and_a_normal_facing_the_camera(cornell):
-    settings = RenderSettings(64, 64, 4, 6, 0)
+    settings = RenderSettings(64, 64, 4, 6, 0, features=True)
     unit = WorkUnit(0, 0, 0, 0, 64, 64, 0, 4)
     tile = PathTracer(cornell, settings).trace(unit)
     albedo, normal = tile.albedo / 4, tile.normal / 4
-    # The features belong to the camera ray's first hit, so they do not depend on how deep paths go.
-    emitters_only = PathTracer(cornell, RenderSettings(64, 64, 4, 1, 0)).trace(unit)
+    # The features belong to the camera ray's first hit, so they do not depend on how deep paths go; asking for
+    # them changes no radiance bit.
+    emitters_only = PathTracer(cornell, RenderSettings(64, 64, 4, 1, 0, features=True)).trace(unit)
     assert np.array_equal(emitters_only.albedo, tile.albedo) and np.array_equal(emitters_only.normal, tile.normal)
+    unasked = PathTracer(cornell, RenderSettings(64, 64, 4, 6, 0)).trace(unit)
+    assert unasked.albedo is None and unasked.normal is None
+    assert np.array_equal(unasked.even, tile.even) and np.array_equal(unasked.odd, tile.odd)
     assert albedo.min() >= 0 and albedo.max() <= 1
     whole = np.abs(np.linalg.norm(normal, axis=-1) - 1) < 1e-6  # all four samples hit one flat surface
     assert whole.mean() > 0.5
@@ -263,7 +267,8 @@ def test_first_hit_features_are_the_material_the_world_and_a_normal_facing_the_c
 def test_a_camera_ray_that_escapes_has_the_world_colour_as_albedo_and_no_normal():
     scene = load_usd(scene_path("furnace"))
     width, height = scene.camera.resolution
-    tile = PathTracer(scene, RenderSettings(width, height, 2, 3, 0)).trace(WorkUnit(0, 0, 0, 0, width, height, 0, 2))
+    tile = PathTracer(scene, RenderSettings(width, height, 2, 3, 0, features=True)).trace(
+        WorkUnit(0, 0, 0, 0, width, height, 0, 2))
     sky = ~tile.normal.any(axis=-1)
     assert 0 < sky.mean() < 1
     # The dome's radiance is 1 and the sphere's albedo is 1: every pixel, sky or sphere, has albedo 1.
