@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .work import SAMPLERS, RenderSettings, TileResult, WorkUnit
+from .work import RenderSettings, TileResult, WorkUnit
 
 
 class PayloadError(ValueError):
@@ -54,12 +54,11 @@ def settings_from_wire(value: object) -> RenderSettings:
     fields = ("width", "height", "spp", "max_depth", "seed")
     if not isinstance(value, dict) or not all(_is_int(value.get(k)) for k in fields):
         raise PayloadError(f"render settings need integer {', '.join(fields)}, not {value!r:.120}")
-    if value.get("sampler") not in SAMPLERS:
-        raise PayloadError(f"render settings need a sampler, one of {', '.join(SAMPLERS)}, "
-                           f"not {value.get('sampler')!r:.40}")
-    if not isinstance(value.get("features"), bool):
-        raise PayloadError(f"render settings need features, true or false, not {value.get('features')!r:.40}")
-    return RenderSettings(**{k: int(value[k]) for k in fields}, sampler=value["sampler"], features=value["features"])
+    try:  # RenderSettings checks the sampler and the features flag itself
+        return RenderSettings(**{k: int(value[k]) for k in fields}, sampler=value.get("sampler"),
+                              features=value.get("features"))
+    except ValueError as err:
+        raise PayloadError(f"render settings: {err}") from None
 
 
 def tile_to_wire(tile: TileResult) -> dict:

@@ -335,8 +335,6 @@ class PathTracer:
         return rays
 
 
-
-
 def _rows32(v: np.ndarray) -> np.ndarray:
     """Vectors as Embree takes them: row by row, float32."""
     if v.dtype == np.float32 and v.flags.c_contiguous:

@@ -276,17 +276,13 @@ class CompiledBounce:
         return radiance.reshape(h, w, spp, 3).sum(axis=2)
 
 
-def time_frame(trace, units, settings, repeats: int) -> tuple[float, np.ndarray]:
-    """The fastest CPU seconds of `repeats` frames, and the frame's image."""
-    best, image = float("inf"), None
-    for _ in range(repeats):
-        sums = np.zeros((settings.height, settings.width, 3))
-        start = time.process_time()
-        for unit in units:
-            sums[unit.y0:unit.y1, unit.x0:unit.x1] += trace(unit)
-        best = min(best, time.process_time() - start)
-        image = sums / settings.spp
-    return best, image
+def time_frame(trace, units, settings) -> tuple[float, np.ndarray]:
+    """The CPU seconds of one frame traced by `trace` (unit → per-pixel sums), and the frame's image."""
+    sums = np.zeros((settings.height, settings.width, 3))
+    start = time.process_time()
+    for unit in units:
+        sums[unit.y0:unit.y1, unit.x0:unit.x1] += trace(unit)
+    return time.process_time() - start, sums / settings.spp
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -309,12 +305,11 @@ def main(argv: list[str] | None = None) -> int:
     reference = anchors.channel_means(anchors.read_exr(anchors.MITSUBA_REFERENCE)) \
         if anchors.MITSUBA_REFERENCE.exists() else None
     paths = settings.width * settings.height * settings.spp
-    rows = []
     # Alternating, so that a burst of load from elsewhere lands on both.
     best = {"numpy": (float("inf"), None), "compiled": (float("inf"), None)}
     for _ in range(args.repeats):
         for name, trace in (("numpy", lambda u: tracer.trace(u).sums), ("compiled", compiled.trace)):
-            seconds, image = time_frame(trace, units, settings, 1)
+            seconds, image = time_frame(trace, units, settings)
             if seconds < best[name][0]:
                 best[name] = (seconds, image)
     print(f"Cornell box, 256², {args.spp} spp, max depth 6; CPU time, fastest of {args.repeats}, alternating")
@@ -325,11 +320,10 @@ def main(argv: list[str] | None = None) -> int:
         means = anchors.channel_means(image)
         against = "—" if reference is None else ", ".join(f"{(a / b - 1) * 100:+.2f} %"
                                                           for a, b in zip(means, reference))
-        rows.append(paths / seconds)
         label = "Troupe's tracer (numpy)" if name == "numpy" else "the bounce compiled (numba prototype)"
         print(f"| {label} | {paths / seconds / 1e6:.3f} M | {against} |")
     print()
-    print(f"compiled / numpy: {rows[1] / rows[0]:.2f}×")
+    print(f"compiled / numpy: {best['numpy'][0] / best['compiled'][0]:.2f}×")
     return 0
 
 

@@ -97,19 +97,25 @@ def _process_cpu_seconds(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def run_tracer_alone(scene, settings) -> dict:
-    """The frame's work units traced one after another in this process, with no actors, queues or messages:
-    the time to which the actor runtime adds nothing. Warmed up like the engine, by a 1-spp frame."""
+def warmed_tracer(scene, settings):
+    """A PathTracer of `settings` in this process, warmed up as the engine's workers are, by a 1-spp frame."""
     from dataclasses import replace
 
     from troupe.backend.master import plan_frame
     from troupe.backend.tracer import PathTracer
 
-    warm_up = replace(settings, spp=1)
-    warm_tracer = PathTracer(scene, warm_up)
-    for unit in plan_frame(warm_up, frame=0):
-        warm_tracer.trace(unit)
     tracer = PathTracer(scene, settings)
+    for unit in plan_frame(replace(settings, spp=1), frame=0):
+        tracer.trace(unit)
+    return tracer
+
+
+def run_tracer_alone(scene, settings) -> dict:
+    """The frame's work units traced one after another in this process, with no actors, queues or messages:
+    the time to which the actor runtime adds nothing."""
+    from troupe.backend.master import plan_frame
+
+    tracer = warmed_tracer(scene, settings)
     units = plan_frame(settings, frame=0)
     sums = np.zeros((settings.height, settings.width, 3), dtype=np.float64)
     with anchors.Stopwatch() as watch:
@@ -171,7 +177,6 @@ def run_paired_overhead(scene, settings, rounds: int) -> dict:
 
     from troupe.backend.local_engine import LocalEngine
     from troupe.backend.master import plan_frame
-    from troupe.backend.tracer import PathTracer
 
     def key(unit):
         return unit.x0, unit.y0, unit.s0
@@ -180,9 +185,7 @@ def run_paired_overhead(scene, settings, rounds: int) -> dict:
     alone: dict[tuple, float] = {}
     not_tracing, frame_fixed = [], []
     warm_up = replace(settings, spp=1)
-    tracer = PathTracer(scene, settings)
-    for unit in plan_frame(warm_up, frame=0):
-        tracer.trace(unit)
+    tracer = warmed_tracer(scene, settings)
     units = plan_frame(settings, frame=0)
     cores = _cores()
 
