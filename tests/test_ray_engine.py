@@ -163,16 +163,20 @@ def test_an_actor_killed_mid_frame_is_replaced_and_the_image_is_identical(cluste
 def test_a_node_removed_mid_frame_loses_only_its_actor(cluster, cornell, local_image):
     extra = cluster.add_node(num_cpus=1, object_store_memory=100 * 2**20)
     cluster.wait_for_nodes()
+    where = None
     try:
         with RayEngine() as engine:
             engine.start()
             assert engine.actors == 4
-            victim = next(n for n, w in engine.placement().items() if w["node"] == extra.node_id)
+            victim, where = next((n, w) for n, w in engine.placement().items() if w["node"] == extra.node_id)
             tiles = []
 
             def remove_after_three(tile, rasterizer):
                 tiles.append(tile.unit.unit_id)
                 if len(tiles) == 3:
+                    # A host that goes away takes its processes with it at once. Removing the node only kills its
+                    # raylet, and the worker would go on tracing, and could finish its units, until it noticed.
+                    os.kill(where["pid"], signal.SIGSTOP)
                     cluster.remove_node(extra, allow_graceful=False)
 
             t0 = time.monotonic()
@@ -181,6 +185,8 @@ def test_a_node_removed_mid_frame_loses_only_its_actor(cluster, cornell, local_i
     finally:
         if extra in cluster.worker_nodes:
             cluster.remove_node(extra)
+        if where is not None:
+            _end(where["pid"])
     _check_survived(result, victim, tiles, local_image)
 
 
