@@ -133,14 +133,17 @@ def hosts():
             ip("-n", ns, "route", "add", "default", "dev", "eth0")
         # Ray 2.60's token authentication, as on a real cluster: every host and the master share one token.
         ray_env = {"RAY_USAGE_STATS_ENABLED": "0", "RAY_AUTH_MODE": "token", "RAY_AUTH_TOKEN": secrets.token_hex(32)}
-        common = ["--num-cpus=1", "--disable-usage-stats", f"--object-store-memory={100 * 2**20}"]
+        # The README's low-idle settings, so that the set-up it gives is the one tested.
+        host_env = {**ray_env, "RAY_num_workers_soft_limit": "0"}
+        common = ["--num-cpus=1", "--disable-usage-stats", "--include-log-monitor=false",
+                  f"--object-store-memory={100 * 2**20}"]
         started = netns_exec(HOSTS[0][0], str(BIN / "ray"), "start", "--head", f"--node-ip-address={HEAD_IP}",
                              "--port=6379", "--ray-client-server-port=10001", "--include-dashboard=false",
-                             f"--temp-dir={temp / 'h0'}", *common, env=ray_env)
+                             f"--temp-dir={temp / 'h0'}", *common, env=host_env)
         assert started.returncode == 0, f"ray start --head failed:\n{started.stdout}\n{started.stderr}"
         for i, (ns, address) in enumerate(HOSTS[1:], start=1):
             joined = netns_exec(ns, str(BIN / "ray"), "start", f"--address={HEAD_IP}:6379",
-                                f"--node-ip-address={address}", f"--temp-dir={temp / f'h{i}'}", *common, env=ray_env)
+                                f"--node-ip-address={address}", f"--temp-dir={temp / f'h{i}'}", *common, env=host_env)
             assert joined.returncode == 0, f"ray start on {address} failed:\n{joined.stdout}\n{joined.stderr}"
         yield temp, ray_env
     finally:
