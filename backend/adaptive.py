@@ -82,6 +82,9 @@ class AdaptiveResult:
     tile_errors: dict[tuple[int, int], float]  # (x0, y0) -> the tile's last error estimate
     rounds: list[int] = field(default_factory=list)  # work units issued in each round
     floor: float = 0.0
+    # The denoising features, means over each pixel's samples as the image is (None unless settings.features).
+    albedo: np.ndarray | None = None  # (H, W, 3) float32
+    normal: np.ndarray | None = None  # (H, W, 3) float32
 
     @property
     def paths(self) -> int:
@@ -109,6 +112,7 @@ class AdaptiveSampler:
         self.tiles = [(x0, y0, min(x0 + tile, w), min(y0 + tile, h)) for y0 in range(0, h, tile)
                       for x0 in range(0, w, tile)]
         self._sums = np.zeros((2, h, w, 3), np.float64)  # even, odd
+        self._features = np.zeros((2, h, w, 3), np.float64) if settings.features else None  # albedo, normal
         self._samples = {rect: 0 for rect in self.tiles}  # samples added so far
         self._rays = {rect: 0 for rect in self.tiles}  # rays traced for them
         self._target = {rect: self.min_spp for rect in self.tiles}  # samples it will have after this round
@@ -154,6 +158,10 @@ class AdaptiveSampler:
             u = tile.unit
             self._sums[0, u.y0:u.y1, u.x0:u.x1] += _finite(tile.even)
             self._sums[1, u.y0:u.y1, u.x0:u.x1] += _finite(tile.odd)
+            if self._features is not None:  # a tile without them counts as zero, as in the Rasterizer
+                for sums, values in zip(self._features, (tile.albedo, tile.normal)):
+                    if values is not None:
+                        sums[u.y0:u.y1, u.x0:u.x1] += _finite(values)
             self._samples[(u.x0, u.y0, u.x1, u.y1)] = u.s1
             self._rays[(u.x0, u.y0, u.x1, u.y1)] += tile.rays
         self._issued = {}
@@ -197,7 +205,11 @@ class AdaptiveSampler:
         even = (self._sums[0] / ((count + 1) // 2)).astype(np.float32)
         n_odd = count // 2
         odd = np.where(n_odd > 0, self._sums[1] / np.maximum(n_odd, 1), 0.0).astype(np.float32)
-        return AdaptiveResult(image, even, odd, samples, dict(self.errors), list(self.rounds), self.floor or 0.0)
+        albedo = normal = None
+        if self._features is not None:
+            albedo, normal = (self._features / count).astype(np.float32)
+        return AdaptiveResult(image, even, odd, samples, dict(self.errors), list(self.rounds), self.floor or 0.0,
+                              albedo, normal)
 
 
 def render_adaptive(run_round: RoundRunner, settings: RenderSettings, noise_threshold: float,
@@ -220,7 +232,7 @@ def tracer_rounds(tracer) -> RoundRunner:
 
 def engine_rounds(engine, scene, settings: RenderSettings, *, steal: bool = True,
                   on_tile: Callable[[TileResult], None] | None = None) -> RoundRunner:
-    """Rounds rendered by a LocalEngine's actors, each one frame of the frame protocol (its barrier included).
+    """Rounds rendered by an engine's actors (LocalEngine or RayEngine), each one frame of the frame protocol (its barrier included).
     `on_tile(tile)` sees each tile as it arrives (for progress)."""
 
     def run(units: list[WorkUnit]) -> list[TileResult]:

@@ -136,8 +136,6 @@ def _render(args) -> int:
     from .usd_loader import SceneError, load_usd
     from .work import RenderSettings
 
-    if args.noise_threshold is not None and (args.backend != "local" or args.passes):
-        raise UsageError("--noise-threshold works with --backend local and without --passes (for now)")
     path = _scene_path(args.scene)
     try:
         scene = load_usd(path)
@@ -203,8 +201,8 @@ def _render_adaptive(engine, scene, settings, args, bar):
                            on_tile=lambda tile: bar.update(tile.unit.paths))
     adaptive = render_adaptive(rounds, settings, args.noise_threshold, args.min_spp, frame=args.frame,
                                tile=args.tile, samples_per_unit=args.samples_per_unit)
-    return SimpleNamespace(image=adaptive.image, adaptive=adaptive, actors=engine.actors,
-                           seconds=time.perf_counter() - t0)
+    return SimpleNamespace(image=adaptive.image, albedo=adaptive.albedo, normal=adaptive.normal, adaptive=adaptive,
+                           actors=engine.actors, seconds=time.perf_counter() - t0)
 
 
 def _adaptive_metadata(args, result) -> dict:

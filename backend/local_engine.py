@@ -32,7 +32,7 @@ import signal
 import threading
 import time
 import weakref
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from multiprocessing import connection as mp_connection
 from multiprocessing import shared_memory
 from typing import Callable
@@ -42,7 +42,7 @@ import numpy as np
 from troupe.protocol import Message, MessageType, encode
 
 from .master import (DEFAULT_HOPS, SAMPLES_PER_UNIT, SILENCE_FLOOR, TILE_SIZE, Master, RenderCancelled, RenderFailed,
-                     plan_frame)
+                     frame_units)
 from .payloads import group_arrays, group_digests, scene_digest
 from .rasterizer import FrameImage, Rasterizer
 from .rendering_actor import PHASES, RenderingActor, neighbour_table
@@ -375,11 +375,7 @@ class LocalEngine:
                 self.close()  # a worker was lost earlier: start a whole troupe again, with its neighbours
             self.start()
             digest, handle, groups, placed = self._place(scene)
-            if units is None:
-                units = plan_frame(settings, frame, self._next_unit, tile, samples_per_unit)
-            else:
-                _check_units(units, settings, frame)
-                units = [replace(u, unit_id=self._next_unit + i) for i, u in enumerate(units)]
+            units = frame_units(settings, frame, self._next_unit, tile, samples_per_unit, units)
             self._next_unit += len(units)
             self._renders += 1
             live = [p.name for p in self._processes]
@@ -453,14 +449,6 @@ class LocalEngine:
                     del self._readers[next(n for n, r in self._readers.items() if r is reader)]
                     reader.close()
         return self._pending.popleft() if self._pending else None
-
-
-def _check_units(units: list[WorkUnit], settings: RenderSettings, frame: int) -> None:
-    if not units:
-        raise ValueError("a frame needs at least one work unit")
-    for u in units:
-        if u.frame != frame or u.x1 > settings.width or u.y1 > settings.height or u.s1 > settings.spp:
-            raise ValueError(f"work unit {u} is not in frame {frame} of {settings}")
 
 
 def _raise_system_exit(signum, frame) -> None:

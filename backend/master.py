@@ -23,6 +23,7 @@ from __future__ import annotations
 import itertools
 import logging
 import time
+from dataclasses import replace
 from typing import Callable
 
 from troupe.protocol import Actor, MessageType, method
@@ -63,6 +64,20 @@ def plan_frame(settings: RenderSettings, frame: int, first_id: int = 0, tile: in
                 units.append(WorkUnit(first_id + len(units), frame, x0, y0, min(x0 + tile, settings.width),
                                       min(y0 + tile, settings.height), s0, min(s0 + samples_per_unit, settings.spp)))
     return units
+
+
+def frame_units(settings: RenderSettings, frame: int, first_id: int, tile: int, samples_per_unit: int,
+                units: list[WorkUnit] | None = None) -> list[WorkUnit]:
+    """The units an engine hands out for a frame, numbered from `first_id`: `plan_frame`'s, or the given ones (an
+    adaptive sampling round), which must lie in the frame."""
+    if units is None:
+        return plan_frame(settings, frame, first_id, tile, samples_per_unit)
+    if not units:
+        raise ValueError("a frame needs at least one work unit")
+    for u in units:
+        if u.frame != frame or u.x1 > settings.width or u.y1 > settings.height or u.s1 > settings.spp:
+            raise ValueError(f"work unit {u} is not in frame {frame} of {settings}")
+    return [replace(u, unit_id=first_id + i) for i, u in enumerate(units)]
 
 
 def blocks(units: list[WorkUnit], actors: list[str]) -> dict[str, list[WorkUnit]]:

@@ -43,13 +43,13 @@ from ray.exceptions import RayError
 from troupe.protocol import Message, MessageType, encode
 
 from .local_engine import DEFAULT_TRACER, RenderResult, frame_result
-from .master import DEFAULT_HOPS, SAMPLES_PER_UNIT, TILE_SIZE, Master, RenderFailed, plan_frame
+from .master import DEFAULT_HOPS, SAMPLES_PER_UNIT, TILE_SIZE, Master, RenderFailed, frame_units
 from .payloads import scene_digest
 from .rasterizer import Rasterizer
 from .ray_hosting import ActorHost, RayChannel, host_versions
 from .rendering_actor import neighbour_table
 from .scene_data import SceneData
-from .work import RenderSettings, TileResult
+from .work import RenderSettings, TileResult, WorkUnit
 
 log = logging.getLogger(__name__)
 
@@ -286,8 +286,8 @@ class RayEngine:
     # --- rendering ---
     def render(self, scene: SceneData, settings: RenderSettings, *, steal: bool = True, frame: int = 0,
                on_tile: Callable[[TileResult, Rasterizer], None] | None = None, tile: int = TILE_SIZE,
-               samples_per_unit: int = SAMPLES_PER_UNIT) -> RenderResult:
-        """Render one frame and return it, as `LocalEngine.render` does. Raises RenderFailed when an actor cannot
+               samples_per_unit: int = SAMPLES_PER_UNIT, units: list[WorkUnit] | None = None) -> RenderResult:
+        """Render one frame and return it, as `LocalEngine.render` does (`units` too). Raises RenderFailed when an actor cannot
         load the scene or trace a unit, or every actor is lost; VersionMismatch or RayEngineError when the cluster
         cannot host the render. Any exception or interruption stops the actors (the next render restarts them)."""
         t0 = time.perf_counter()
@@ -296,7 +296,7 @@ class RayEngine:
                 self._stop_actors()  # an actor was lost earlier: start a whole troupe again, with its neighbours
             self.start()
             scene_handle = self._place(scene)
-            units = plan_frame(settings, frame, self._next_unit, tile, samples_per_unit)
+            units = frame_units(settings, frame, self._next_unit, tile, samples_per_unit, units)
             self._next_unit += len(units)
             self._renders += 1
             self._slowest_unit = 0.0

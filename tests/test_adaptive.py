@@ -160,7 +160,7 @@ def test_adaptive_renders_are_bitwise_identical_across_actors_and_stealing():
     from troupe.scenes.catalog import scene_path
 
     scene = load_usd(scene_path("cornell"))
-    settings = RenderSettings(96, 64, spp=96, max_depth=6, seed=5)
+    settings = RenderSettings(96, 64, spp=96, max_depth=6, seed=5, features=True)
     results = []
     for actors, steal in ((1, True), (2, True), (2, False), (3, True)):
         with LocalEngine(actors=actors) as engine:
@@ -174,26 +174,38 @@ def test_adaptive_renders_are_bitwise_identical_across_actors_and_stealing():
     for other in results[1:]:
         assert other.samples.tobytes() == first.samples.tobytes()
         assert other.image.tobytes() == first.image.tobytes()
-    assert exhaustive.image.tobytes() == uniform.image.tobytes()
+        assert other.albedo.tobytes() == first.albedo.tobytes() and other.normal.tobytes() == first.normal.tobytes()
+    for a, b in ((exhaustive.image, uniform.image), (exhaustive.albedo, uniform.albedo),
+                 (exhaustive.normal, uniform.normal)):
+        assert a.tobytes() == b.tobytes()
+    # A tile's features are means over its own samples, however many it received: close to the uniform render's.
+    for feature, full in ((first.albedo, uniform.albedo), (first.normal, uniform.normal)):
+        assert np.abs(feature - full).mean() < 0.01 * np.abs(full).mean()
 
 
 # --- the command ---------------------------------------------------------------------------------------------------
 
 
 @pytest.mark.slow
-def test_the_command_renders_adaptively(tmp_path, capsys):
+def test_the_command_renders_adaptively_with_the_denoising_passes(tmp_path, capsys):
+    import OpenEXR
+
     from troupe.backend.cli import main
     from troupe.backend.image_io import read_exr
 
     exr = tmp_path / "adaptive.exr"
     code = main(["render", "cornell", "-o", str(exr), "--spp", "256", "--resolution", "64x32", "--actors", "1",
-                 "--max-depth", "3", "--noise-threshold", "0.08", "--min-spp", "16", "--stats"])
+                 "--max-depth", "3", "--noise-threshold", "0.08", "--min-spp", "16", "--stats", "--passes"])
     assert code == 0
     image, meta = read_exr(exr)
     assert np.isfinite(image).all() and image.mean() > 0
     assert meta["noiseThreshold"] == pytest.approx(0.08) and meta["minSamples"] == 16
     assert 16 <= meta["meanSamples"] < 256
     assert "adaptive sampling" in capsys.readouterr().out
+    with OpenEXR.File(str(exr), separate_channels=True) as file:
+        channels = {name: np.array(c.pixels) for name, c in file.channels().items()}
+    albedo = np.stack([channels[f"albedo.{c}"] for c in "RGB"], axis=-1)
+    assert albedo.shape == image.shape and 0 <= albedo.min() and albedo.max() <= 1 and albedo.mean() > 0.1
 
 
 def test_the_command_refuses_a_negative_noise_threshold(capsys):

@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 
 from engine_doubles import FailingTracer, PatternTracer, tiny_scene
-from troupe.backend.master import Master, blocks, plan_frame
+from troupe.backend.master import Master, blocks, frame_units, plan_frame
 from troupe.backend.payloads import scene_digest
 from troupe.backend.rendering_actor import RenderingActor, neighbour_table
-from troupe.backend.work import RenderSettings
+from troupe.backend.work import RenderSettings, WorkUnit
 from troupe.protocol import Message, MessageType, decode, encode
 
 M = MessageType
@@ -204,6 +204,18 @@ def test_plan_covers_every_pixel_sample_once_and_blocks_are_contiguous():
     assert (cover == 1).all() and [u.unit_id for u in units] == list(range(100, 100 + len(units)))
     split = blocks(units, ["a", "b", "c"])
     assert sum(split.values(), []) == units and max(map(len, split.values())) - min(map(len, split.values())) <= 1
+
+
+def test_an_engine_numbers_given_units_on_and_refuses_units_outside_the_frame():
+    settings = RenderSettings(64, 32, spp=8)
+    assert frame_units(settings, 1, 40, 32, 4) == plan_frame(settings, 1, 40, 32, 4)
+    given = [WorkUnit(7, 1, 0, 0, 16, 16, 4, 8), WorkUnit(3, 1, 48, 16, 64, 32, 0, 2)]
+    numbered = frame_units(settings, 1, 40, 32, 4, given)
+    assert [u.unit_id for u in numbered] == [40, 41] and [u.x0 for u in numbered] == [0, 48]
+    for bad in ([], [WorkUnit(0, 2, 0, 0, 16, 16, 0, 4)], [WorkUnit(0, 1, 0, 0, 16, 40, 0, 4)],
+                [WorkUnit(0, 1, 0, 0, 16, 16, 4, 12)]):
+        with pytest.raises(ValueError, match="work unit"):
+            frame_units(settings, 1, 0, 32, 4, bad)
 
 
 def test_silence_names_one_actor_holding_work_once_it_is_far_longer_than_a_unit():

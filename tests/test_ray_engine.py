@@ -103,6 +103,21 @@ def test_cornell_on_three_nodes_is_bitwise_the_local_engine_image(cluster, corne
 
 
 @pytest.mark.slow
+def test_the_command_renders_adaptively_on_ray_as_on_the_local_engine(cluster, tmp_path):
+    from troupe.backend.cli import main
+    from troupe.backend.image_io import read_exr
+
+    common = ["--spp", "128", "--resolution", "96x64", "--tile", "16", "--max-depth", "6", "--seed", "5",
+              "--noise-threshold", "0.06", "--min-spp", "16", "--passes"]
+    assert main(["render", "cornell", "-o", str(tmp_path / "local.exr"), "--actors", "2", *common]) == 0
+    assert main(["render", "cornell", "-o", str(tmp_path / "ray.exr"), "--backend", "ray", *common]) == 0
+    (local, local_meta), (on_ray, ray_meta) = (read_exr(tmp_path / f"{name}.exr") for name in ("local", "ray"))
+    assert ray_meta["actors"] == 3 and 16 < ray_meta["meanSamples"] < 128  # some tiles stopped early
+    assert ray_meta["meanSamples"] == local_meta["meanSamples"] and np.array_equal(on_ray, local)
+    assert ray.is_initialized()  # the command used this process's connection and left it open
+
+
+@pytest.mark.slow
 def test_an_interrupted_render_leaves_no_actor_behind(cluster, cornell):
     def interrupt(tile, rasterizer):
         raise KeyboardInterrupt
