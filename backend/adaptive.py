@@ -232,8 +232,8 @@ def tracer_rounds(tracer) -> RoundRunner:
 
 def engine_rounds(engine, scene, settings: RenderSettings, *, steal: bool = True,
                   on_tile: Callable[[TileResult], None] | None = None) -> RoundRunner:
-    """Rounds rendered by an engine's actors (LocalEngine or RayEngine), each one frame of the frame protocol (its barrier included).
-    `on_tile(tile)` sees each tile as it arrives (for progress)."""
+    """Rounds rendered by an engine's actors (LocalEngine or RayEngine), each one frame of the frame protocol (its
+    barrier included). `on_tile(tile)` sees each tile as it arrives (for progress)."""
 
     def run(units: list[WorkUnit]) -> list[TileResult]:
         tiles = []

@@ -287,9 +287,10 @@ class RayEngine:
     def render(self, scene: SceneData, settings: RenderSettings, *, steal: bool = True, frame: int = 0,
                on_tile: Callable[[TileResult, Rasterizer], None] | None = None, tile: int = TILE_SIZE,
                samples_per_unit: int = SAMPLES_PER_UNIT, units: list[WorkUnit] | None = None) -> RenderResult:
-        """Render one frame and return it, as `LocalEngine.render` does (`units` too). Raises RenderFailed when an actor cannot
-        load the scene or trace a unit, or every actor is lost; VersionMismatch or RayEngineError when the cluster
-        cannot host the render. Any exception or interruption stops the actors (the next render restarts them)."""
+        """Render one frame and return it, as `LocalEngine.render` does (`units` too). Raises RenderFailed when an
+        actor cannot load the scene or trace a unit, or every actor is lost; VersionMismatch or RayEngineError when
+        the cluster cannot host the render. Any exception or interruption stops the actors (the next render restarts
+        them)."""
         t0 = time.perf_counter()
         try:
             if self._reported or self._any_loop_ended():

@@ -1,6 +1,6 @@
 """A feasibility measurement for issue 2's design decision: the Cornell box's bounce compiled, against the tracer.
 
-    .venv/bin/pip install numba   # not a dependency of the project: this script alone needs it
+    .venv/bin/pip install numba==0.68.1   # the version measured; this script alone needs it, the project does not
     .venv/bin/python benchmarks/compiled_prototype.py [--spp 16] [--repeats 3]
 
 The question: how far would compiling the wavefront's steps take Troupe towards issue 2's throughput targets, with

@@ -17,9 +17,9 @@ of times to relMSE 1e-2 and 1e-3 (log-log interpolation between the two points a
 
 Renderers: `mitsuba`, `cycles` (each render in a fresh process, see anchors.py), `troupe-1` and `troupe-all`
 (LocalEngine with 1 actor and one per core, uniform, Troupe's default Sobol sampler), `troupe-all-independent` (the
-same with independent random numbers, as Mitsuba's default sampler draws them), `troupe-1-adaptive` and `troupe-all-adaptive` (the same
-engines, adaptive sampling: backend/adaptive.py), `tracer` and `tracer-adaptive` (the tracer alone in this process,
-no actors: uniform and adaptive compared with nothing else in between).
+same with independent random numbers, as Mitsuba's default sampler draws them), `troupe-1-adaptive` and
+`troupe-all-adaptive` (the same engines, adaptive sampling: backend/adaptive.py), `tracer` and `tracer-adaptive`
+(the tracer alone in this process, no actors: uniform and adaptive compared with nothing else in between).
 
 `--paper-scenes` instead compares the tracer alone, uniform against adaptive, on the paper's scenes at 128×96,
 each against a 1024-spp Troupe reference of its own (rendered once into benchmarks/results), and writes

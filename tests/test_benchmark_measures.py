@@ -29,7 +29,7 @@ def test_the_paired_overhead_pairs_every_unit_and_composes_its_parts():
     assert measured["total"] == pytest.approx(composed)
 
 
-def test_rays_per_path_counts_both_queries_and_grows_with_depth():
+def test_rays_per_path_counts_both_queries():
     scene = load_usd(speed.CORNELL_USD)
     counts = embree_floor.rays_per_path(scene, spp=1)
     # Every path casts its camera ray; a closed box keeps most paths going to the depth limit.
