@@ -51,7 +51,7 @@ class BackendConfig:
 def render_settings(scene, features: bool = False):
     """The scene's Troupe settings as the backend's RenderSettings (Cycles' bounces → Mitsuba's max depth);
     `features`: gather the denoising features, for the view layer's Denoising Data passes."""
-    from troupe.backend.work import RenderSettings
+    from troupe.backend.render.work import RenderSettings
 
     render, props = scene.render, scene.troupe
     scale = render.resolution_percentage / 100.0
@@ -266,13 +266,13 @@ class Session:
         if config.kind == "REMOTE":
             _check_reachable(config.address)
             try:
-                from troupe.backend.ray_engine import RayEngine
+                from troupe.backend.engines.ray import RayEngine
             except ImportError as err:
                 raise TroupeError(f"a remote backend needs Ray in Blender's Python ({err}): run "
                                   "troupe blender install --cluster") from None
             self.backend = RayEngine(config.address, actors=config.actors or None)
         else:
-            from troupe.backend.local_engine import LocalEngine
+            from troupe.backend.engines.local import LocalEngine
 
             multiprocessing.set_executable(worker_python())
             self.backend = LocalEngine(actors=config.actors or None)
@@ -287,8 +287,8 @@ class Session:
     def render(self, engine, depsgraph) -> None:
         """Render the depsgraph's scene at its current frame into `engine`'s result. Raises TroupeError (and the
         export's and loader's errors) with a message for the user; returns quietly when the user cancels."""
-        from troupe.backend.master import plan_frame
-        from troupe.backend.usd_loader import load_stage
+        from troupe.backend.frame.master import plan_frame
+        from troupe.backend.scene.usd_loader import load_stage
 
         scene = depsgraph.scene
         props = scene.troupe

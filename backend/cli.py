@@ -64,8 +64,8 @@ def _threshold(text: str) -> float:
 
 
 def parser() -> argparse.ArgumentParser:
-    from .master import SAMPLES_PER_UNIT, TILE_SIZE
-    from .work import SAMPLERS
+    from .frame.master import SAMPLES_PER_UNIT, TILE_SIZE
+    from .render.work import SAMPLERS
 
     top = argparse.ArgumentParser(prog="troupe", description="A path tracer whose work is done by a troupe of "
                                                               "actors (Heirich & Arvo 1997).")
@@ -131,10 +131,10 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _render(args) -> int:
-    from .image_io import write_exr, write_png
-    from .master import RenderFailed
-    from .usd_loader import SceneError, load_usd
-    from .work import RenderSettings
+    from .frame.image_io import write_exr, write_png
+    from .frame.master import RenderFailed
+    from .scene.usd_loader import SceneError, load_usd
+    from .render.work import RenderSettings
 
     path = _scene_path(args.scene)
     try:
@@ -194,7 +194,7 @@ def _render_adaptive(engine, scene, settings, args, bar):
     import time
     from types import SimpleNamespace
 
-    from .adaptive import engine_rounds, render_adaptive
+    from .frame.adaptive import engine_rounds, render_adaptive
 
     t0 = time.perf_counter()
     rounds = engine_rounds(engine, scene, settings, steal=args.steal,
@@ -222,11 +222,11 @@ def adaptive_table(result) -> str:
 def _engine(args) -> tuple[object, tuple[type[Exception], ...]]:
     """The engine that --backend names, and the errors that mean its cluster cannot host a render."""
     if args.backend == "local":
-        from .local_engine import LocalEngine
+        from .engines.local import LocalEngine
 
         return LocalEngine(actors=args.actors), ()
     try:
-        from .ray_engine import RayEngine, RayEngineError
+        from .engines.ray import RayEngine, RayEngineError
     except ImportError as err:
         raise UsageError(f"--backend {args.backend} needs Ray on this machine: pip install 'troupe[cluster]' "
                          f"({err})") from None
@@ -251,8 +251,8 @@ def _scene_path(name: str) -> Path:
 
 def stats_table(result) -> str:
     """Per-actor units, steals, seconds by phase and messages by type, then the frame's totals."""
-    from .local_engine import phase_totals
-    from .rendering_actor import PHASES
+    from .engines.local import phase_totals
+    from .frame.rendering_actor import PHASES
 
     head = f"{'actor':<10}{'units':>7}{'steals':>8}{'served':>8}{'relayed':>8}{'in':>5}{'out':>5}" + \
         "".join(f"{p + ' s':>11}" for p in PHASES) + "  messages received"

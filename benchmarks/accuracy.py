@@ -15,10 +15,10 @@ import time
 
 import numpy as np
 
-from troupe.backend.image_io import read_exr
-from troupe.backend.local_engine import LocalEngine
-from troupe.backend.usd_loader import load_usd
-from troupe.backend.work import RenderSettings
+from troupe.backend.frame.image_io import read_exr
+from troupe.backend.engines.local import LocalEngine
+from troupe.backend.scene.usd_loader import load_usd
+from troupe.backend.render.work import RenderSettings
 from troupe.scenes.analytic import rect_plane_expected_radiance
 from troupe.scenes.catalog import SHARED_DIR, scene_path
 

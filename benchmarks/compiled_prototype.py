@@ -214,8 +214,8 @@ class CompiledBounce:
     """The prototype tracer of one scene: the tables its kernels read, and the wavefront loop between them."""
 
     def __init__(self, scene, settings):
-        from troupe.backend.camera import CameraRays
-        from troupe.backend.sampling import luminance
+        from troupe.backend.render.camera import CameraRays
+        from troupe.backend.render.sampling import luminance
 
         emission = scene.emission[scene.material_ids].astype(np.float64)
         emitting = np.flatnonzero(luminance(emission) > 0)
@@ -243,7 +243,7 @@ class CompiledBounce:
 
     def trace(self, unit) -> np.ndarray:
         """The unit's per-pixel radiance sums, (h, w, 3)."""
-        from troupe.backend import rng
+        from troupe.backend.render import rng
 
         s, cam = self.settings, self.camera
         w, h, spp = unit.width, unit.height, unit.samples
@@ -291,10 +291,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--repeats", type=int, default=3)
     args = parser.parse_args(argv)
 
-    from troupe.backend.master import plan_frame
-    from troupe.backend.tracer import PathTracer
-    from troupe.backend.usd_loader import load_usd
-    from troupe.backend.work import RenderSettings
+    from troupe.backend.frame.master import plan_frame
+    from troupe.backend.render.tracer import PathTracer
+    from troupe.backend.scene.usd_loader import load_usd
+    from troupe.backend.render.work import RenderSettings
 
     scene = load_usd(CORNELL_USD)
     settings = RenderSettings(256, 256, args.spp, max_depth=6)

@@ -39,9 +39,9 @@ def ns_per_ray(embree, origins, directions, repeats: int) -> dict[str, float]:
 
 def rays_per_path(scene, spp: int) -> dict[str, float]:
     """Intersection and shadow rays per path while the tracer renders the 256² frame at `spp`."""
-    from troupe.backend.master import plan_frame
-    from troupe.backend.tracer import PathTracer
-    from troupe.backend.work import RenderSettings
+    from troupe.backend.frame.master import plan_frame
+    from troupe.backend.render.tracer import PathTracer
+    from troupe.backend.render.work import RenderSettings
 
     settings = RenderSettings(256, 256, spp, max_depth=6)
     tracer = PathTracer(scene, settings)
@@ -68,9 +68,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--repeats", type=int, default=3)
     args = parser.parse_args(argv)
 
-    from troupe.backend.tracer import PathTracer
-    from troupe.backend.usd_loader import load_usd
-    from troupe.backend.work import RenderSettings
+    from troupe.backend.render.tracer import PathTracer
+    from troupe.backend.scene.usd_loader import load_usd
+    from troupe.backend.render.work import RenderSettings
 
     scene = load_usd(CORNELL_USD)
     embree = PathTracer(scene, RenderSettings(16, 16)).embree

@@ -18,7 +18,7 @@ of times to relMSE 1e-2 and 1e-3 (log-log interpolation between the two points a
 Renderers: `mitsuba`, `cycles` (each render in a fresh process, see anchors.py), `troupe-1` and `troupe-all`
 (LocalEngine with 1 actor and one per core, uniform, Troupe's default Sobol sampler), `troupe-all-independent` (the
 same with independent random numbers, as Mitsuba's default sampler draws them), `troupe-1-adaptive` and
-`troupe-all-adaptive` (the same engines, adaptive sampling: backend/adaptive.py), `tracer` and `tracer-adaptive`
+`troupe-all-adaptive` (the same engines, adaptive sampling: backend/frame/adaptive.py), `tracer` and `tracer-adaptive`
 (the tracer alone in this process, no actors: uniform and adaptive compared with nothing else in between).
 
 `--paper-scenes` instead compares the tracer alone, uniform against adaptive, on the paper's scenes at 128×96,
@@ -80,9 +80,9 @@ def troupe_reference_path() -> Path | None:
 
 def make_troupe_reference(spp: int, max_depth: int) -> Path:
     """Render the Troupe reference with one actor per core and write it to benchmarks/results."""
-    from troupe.backend.local_engine import LocalEngine
-    from troupe.backend.usd_loader import load_usd
-    from troupe.backend.work import RenderSettings
+    from troupe.backend.engines.local import LocalEngine
+    from troupe.backend.scene.usd_loader import load_usd
+    from troupe.backend.render.work import RenderSettings
 
     scene = load_usd(speed.CORNELL_USD)
     with LocalEngine() as engine:
@@ -161,9 +161,9 @@ def _engine_cpu(engine) -> float:
 
 def troupe_series(renderer: str, actors: int, scene, args, refs: dict) -> list[dict]:
     """Uniform renders, or adaptive ones for a renderer named *-adaptive, on one warm engine."""
-    from troupe.backend.adaptive import engine_rounds, render_adaptive
-    from troupe.backend.local_engine import LocalEngine
-    from troupe.backend.work import RenderSettings
+    from troupe.backend.frame.adaptive import engine_rounds, render_adaptive
+    from troupe.backend.engines.local import LocalEngine
+    from troupe.backend.render.work import RenderSettings
 
     rows = []
     with LocalEngine(actors=actors) as engine:
@@ -189,9 +189,9 @@ def troupe_series(renderer: str, actors: int, scene, args, refs: dict) -> list[d
 def tracer_series(renderer: str, scene, args, refs: dict) -> list[dict]:
     """The tracer alone in this process, rounds traced one unit after another; uniform is threshold 0, which is
     bitwise the uniform render (tests/test_adaptive.py)."""
-    from troupe.backend.adaptive import render_adaptive, tracer_rounds
-    from troupe.backend.tracer import PathTracer
-    from troupe.backend.work import RenderSettings
+    from troupe.backend.frame.adaptive import render_adaptive, tracer_rounds
+    from troupe.backend.render.tracer import PathTracer
+    from troupe.backend.render.work import RenderSettings
 
     rows = []
     runs = [(t, args.adaptive_cap) for t in args.thresholds] if renderer.endswith("adaptive") else \
@@ -216,8 +216,8 @@ PAPER_TARGETS = (1e-2, 3e-3)
 
 def paper_reference(name: str, scene, max_depth: int) -> np.ndarray:
     """The scene's Troupe reference at PAPER_RESOLUTION (rendered with one actor per core once, then read)."""
-    from troupe.backend.local_engine import LocalEngine
-    from troupe.backend.work import RenderSettings
+    from troupe.backend.engines.local import LocalEngine
+    from troupe.backend.render.work import RenderSettings
 
     w, h = PAPER_RESOLUTION
     path = RESULTS / f"{name}-troupe-{PAPER_REFERENCE_SPP}spp-{w}x{h}.exr"
@@ -231,10 +231,10 @@ def paper_reference(name: str, scene, max_depth: int) -> np.ndarray:
 
 def paper_series(names: list[str], args) -> list[dict]:
     """Troupe's tracer alone on each paper scene, uniform and adaptive, against its Troupe reference."""
-    from troupe.backend.adaptive import render_adaptive, tracer_rounds
-    from troupe.backend.tracer import PathTracer
-    from troupe.backend.usd_loader import load_usd
-    from troupe.backend.work import RenderSettings
+    from troupe.backend.frame.adaptive import render_adaptive, tracer_rounds
+    from troupe.backend.render.tracer import PathTracer
+    from troupe.backend.scene.usd_loader import load_usd
+    from troupe.backend.render.work import RenderSettings
     from troupe.scenes.catalog import scene_path
 
     rows, (w, h) = [], PAPER_RESOLUTION
@@ -395,7 +395,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.make_reference:
         make_troupe_reference(args.make_reference, args.max_depth)
     if not args.report_only:
-        from troupe.backend.usd_loader import load_usd
+        from troupe.backend.scene.usd_loader import load_usd
 
         scene = load_usd(speed.CORNELL_USD)
         refs = references()

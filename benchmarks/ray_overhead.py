@@ -189,9 +189,9 @@ def ray_message_costs(message: bytes, count: int) -> tuple[float, float]:
     """(round trip, streamed) seconds per small message delivered to an ActorHost's mail lane."""
     import ray
 
-    from troupe.backend.ray_hosting import ActorHost
+    from troupe.backend.engines.ray_hosting import ActorHost
 
-    host = ActorHost.options(num_cpus=0).remote("echo", "troupe.backend.tracer:PathTracer")
+    host = ActorHost.options(num_cpus=0).remote("echo", "troupe.backend.render.tracer:PathTracer")
     try:
         ray.get([host.deliver.remote(message) for _ in range(50)])
         t0 = time.perf_counter()
@@ -226,10 +226,10 @@ def main(argv: list[str] | None = None) -> int:
 
     import ray
 
-    from troupe.backend.local_engine import LocalEngine
-    from troupe.backend.ray_engine import RayEngine
-    from troupe.backend.usd_loader import load_usd
-    from troupe.backend.work import RenderSettings
+    from troupe.backend.engines.local import LocalEngine
+    from troupe.backend.engines.ray import RayEngine
+    from troupe.backend.scene.usd_loader import load_usd
+    from troupe.backend.render.work import RenderSettings
     from troupe.protocol import Message, MessageType, encode
     from troupe.scenes.catalog import scene_path
 

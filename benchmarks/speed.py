@@ -101,8 +101,8 @@ def warmed_tracer(scene, settings):
     """A PathTracer of `settings` in this process, warmed up as the engine's workers are, by a 1-spp frame."""
     from dataclasses import replace
 
-    from troupe.backend.master import plan_frame
-    from troupe.backend.tracer import PathTracer
+    from troupe.backend.frame.master import plan_frame
+    from troupe.backend.render.tracer import PathTracer
 
     tracer = PathTracer(scene, settings)
     for unit in plan_frame(replace(settings, spp=1), frame=0):
@@ -113,7 +113,7 @@ def warmed_tracer(scene, settings):
 def run_tracer_alone(scene, settings) -> dict:
     """The frame's work units traced one after another in this process, with no actors, queues or messages:
     the time to which the actor runtime adds nothing."""
-    from troupe.backend.master import plan_frame
+    from troupe.backend.frame.master import plan_frame
 
     tracer = warmed_tracer(scene, settings)
     units = plan_frame(settings, frame=0)
@@ -132,7 +132,7 @@ def run_troupe(scene, settings, actors: int) -> dict:
     (the master and rasterizer)."""
     from dataclasses import replace
 
-    from troupe.backend.local_engine import LocalEngine, phase_totals
+    from troupe.backend.engines.local import LocalEngine, phase_totals
 
     with LocalEngine(actors=actors) as engine:
         engine.render(scene, replace(settings, spp=1))
@@ -175,8 +175,8 @@ def run_paired_overhead(scene, settings, rounds: int) -> dict:
     """
     from dataclasses import replace
 
-    from troupe.backend.local_engine import LocalEngine
-    from troupe.backend.master import plan_frame
+    from troupe.backend.engines.local import LocalEngine
+    from troupe.backend.frame.master import plan_frame
 
     def key(unit):
         return unit.x0, unit.y0, unit.s0
@@ -325,8 +325,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.repeats < 1 or args.spp < 1 or args.overhead_rounds < 1:
         parser.error("--repeats, --spp and --overhead-rounds must be at least 1")
 
-    from troupe.backend.usd_loader import load_usd
-    from troupe.backend.work import RenderSettings
+    from troupe.backend.scene.usd_loader import load_usd
+    from troupe.backend.render.work import RenderSettings
 
     info = machine()
     counts = sorted(set(args.actors or [1, 2, info["cores"]]))

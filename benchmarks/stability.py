@@ -16,9 +16,9 @@ from typing import Callable
 
 import numpy as np
 
-from troupe.backend.scene_data import DISTANT, DOME, RECT, SPHERE, Camera, SceneData
-from troupe.backend.tracer import PathTracer
-from troupe.backend.work import RenderSettings, WorkUnit
+from troupe.backend.scene.scene_data import DISTANT, DOME, RECT, SPHERE, Camera, SceneData
+from troupe.backend.render.tracer import PathTracer
+from troupe.backend.render.work import RenderSettings, WorkUnit
 
 
 # --- scenes in code ----------------------------------------------------------------------------------------------

@@ -12,9 +12,9 @@ import time
 
 import numpy as np
 
-from troupe.backend import rng
-from troupe.backend.scene_data import RECT, Camera, SceneData
-from troupe.backend.work import RenderSettings, TileResult, WorkUnit
+from troupe.backend.render import rng
+from troupe.backend.scene.scene_data import RECT, Camera, SceneData
+from troupe.backend.render.work import RenderSettings, TileResult, WorkUnit
 
 
 def tiny_scene() -> SceneData:

@@ -4,12 +4,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from troupe.backend import rng
-from troupe.backend.adaptive import (AdaptiveSampler, engine_rounds, relative_error, render_adaptive,
+from troupe.backend.render import rng
+from troupe.backend.frame.adaptive import (AdaptiveSampler, engine_rounds, relative_error, render_adaptive,
                                      tracer_rounds)
-from troupe.backend.master import plan_frame
-from troupe.backend.rasterizer import Rasterizer
-from troupe.backend.work import RenderSettings, TileResult, WorkUnit
+from troupe.backend.frame.master import plan_frame
+from troupe.backend.frame.rasterizer import Rasterizer
+from troupe.backend.render.work import RenderSettings, TileResult, WorkUnit
 
 # --- the estimator on synthetic half-buffers --------------------------------------------------------------------
 
@@ -155,8 +155,8 @@ def test_threshold_zero_is_the_uniform_render_bitwise():
 
 @pytest.mark.slow
 def test_adaptive_renders_are_bitwise_identical_across_actors_and_stealing():
-    from troupe.backend.local_engine import LocalEngine
-    from troupe.backend.usd_loader import load_usd
+    from troupe.backend.engines.local import LocalEngine
+    from troupe.backend.scene.usd_loader import load_usd
     from troupe.scenes.catalog import scene_path
 
     scene = load_usd(scene_path("cornell"))
@@ -191,7 +191,7 @@ def test_the_command_renders_adaptively_with_the_denoising_passes(tmp_path, caps
     import OpenEXR
 
     from troupe.backend.cli import main
-    from troupe.backend.image_io import read_exr
+    from troupe.backend.frame.image_io import read_exr
 
     exr = tmp_path / "adaptive.exr"
     code = main(["render", "cornell", "-o", str(exr), "--spp", "256", "--resolution", "64x32", "--actors", "1",

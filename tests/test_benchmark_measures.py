@@ -7,8 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from troupe.backend.usd_loader import load_usd
-from troupe.backend.work import RenderSettings
+from troupe.backend.scene.usd_loader import load_usd
+from troupe.backend.render.work import RenderSettings
 
 BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
 sys.path.insert(0, str(BENCHMARKS))
@@ -39,7 +39,7 @@ def test_rays_per_path_counts_both_queries():
 
 def test_query_costs_are_measured_for_each_query():
     scene = load_usd(speed.CORNELL_USD)
-    from troupe.backend.tracer import PathTracer
+    from troupe.backend.render.tracer import PathTracer
 
     embree = PathTracer(scene, RenderSettings(8, 8)).embree
     rng = np.random.default_rng(0)

@@ -15,8 +15,8 @@ from mathutils import Matrix, Vector  # noqa: E402
 from pxr import Usd, UsdGeom, UsdLux, UsdShade  # noqa: E402
 
 from troupe.addon.export import ExportError, export_depsgraph  # noqa: E402
-from troupe.backend.scene_data import DISK, DISTANT, DOME, RECT, SPHERE  # noqa: E402
-from troupe.backend.usd_loader import SceneError, load_stage  # noqa: E402
+from troupe.backend.scene.scene_data import DISK, DISTANT, DOME, RECT, SPHERE  # noqa: E402
+from troupe.backend.scene.usd_loader import SceneError, load_stage  # noqa: E402
 
 
 # --- scene builders ------------------------------------------------------------------------------------------

@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 
 from troupe.backend.cli import main
-from troupe.backend.image_io import read_exr
+from troupe.backend.frame.image_io import read_exr
 
 
 def test_render_writes_an_exr_with_metadata_and_a_png(tmp_path, capsys):

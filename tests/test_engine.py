@@ -14,9 +14,9 @@ import numpy as np
 import pytest
 
 from engine_doubles import tiny_scene
-from troupe.backend.local_engine import LocalEngine
-from troupe.backend.master import RenderFailed, plan_frame
-from troupe.backend.work import RenderSettings
+from troupe.backend.engines.local import LocalEngine
+from troupe.backend.frame.master import RenderFailed, plan_frame
+from troupe.backend.render.work import RenderSettings
 
 TESTS = Path(__file__).resolve().parent
 CORNELL = TESTS.parent / "scenes" / "cornell.usda"
@@ -55,7 +55,7 @@ class Recorder:
 
 @pytest.mark.slow
 def test_cornell_image_is_bitwise_identical_for_1_2_3_7_actors_with_and_without_stealing():
-    from troupe.backend.usd_loader import load_usd
+    from troupe.backend.scene.usd_loader import load_usd
 
     scene = load_usd(CORNELL)
     images = {}
@@ -165,8 +165,8 @@ _SCRIPT = textwrap.dedent("""
     import json, sys
     sys.path.insert(0, {tests!r})
     from engine_doubles import tiny_scene
-    from troupe.backend.local_engine import LocalEngine
-    from troupe.backend.work import RenderSettings
+    from troupe.backend.engines.local import LocalEngine
+    from troupe.backend.render.work import RenderSettings
 
     def started(tile, rasterizer):
         print(json.dumps([engine.pids, engine.shared_memory_names]), flush=True)
@@ -262,7 +262,7 @@ def test_losing_every_worker_ends_the_frame_with_a_clear_error(monkeypatch):
 def test_cancel_from_another_thread_stops_the_render_and_leaves_nothing(monkeypatch):
     import threading
 
-    from troupe.backend.master import RenderCancelled
+    from troupe.backend.frame.master import RenderCancelled
 
     monkeypatch.setenv("TROUPE_TEST_DELAY", "0.05")
     record = Recorder()

@@ -9,9 +9,9 @@ import pytest
 
 from engine_doubles import tiny_scene
 from test_engine import shm_exists
-from troupe.backend.local_engine import LocalEngine
-from troupe.backend.tracer import PathTracer
-from troupe.backend.work import RenderSettings
+from troupe.backend.engines.local import LocalEngine
+from troupe.backend.render.tracer import PathTracer
+from troupe.backend.render.work import RenderSettings
 
 SETTINGS = RenderSettings(24, 24, spp=4, max_depth=3, seed=5, features=True)
 UNITS = {"tile": 8, "samples_per_unit": 2}
@@ -95,7 +95,7 @@ def mappings() -> collections.Counter:
 
 
 def test_a_worker_maps_only_new_groups_and_unmaps_what_no_open_scene_uses():
-    from troupe.backend.local_engine import SharedSceneOpener
+    from troupe.backend.engines.local import SharedSceneOpener
 
     engine = LocalEngine(actors=1)
     try:

@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 
 from engine_doubles import FailingTracer, PatternTracer, tiny_scene
-from troupe.backend.master import Master, blocks, frame_units, plan_frame
-from troupe.backend.payloads import scene_digest
-from troupe.backend.rendering_actor import RenderingActor, neighbour_table
-from troupe.backend.work import RenderSettings, WorkUnit
+from troupe.backend.frame.master import Master, blocks, frame_units, plan_frame
+from troupe.backend.frame.payloads import scene_digest
+from troupe.backend.frame.rendering_actor import RenderingActor, neighbour_table
+from troupe.backend.render.work import RenderSettings, WorkUnit
 from troupe.protocol import Message, MessageType, decode, encode
 
 M = MessageType
@@ -233,7 +233,7 @@ def test_silence_names_one_actor_holding_work_once_it_is_far_longer_than_a_unit(
 
 
 def test_render_settings_cross_the_wire_with_their_sampler_and_features():
-    from troupe.backend.payloads import PayloadError, settings_from_wire, settings_to_wire
+    from troupe.backend.frame.payloads import PayloadError, settings_from_wire, settings_to_wire
 
     for sampler, features in (("sobol", False), ("independent", True)):
         settings = RenderSettings(64, 32, spp=8, max_depth=4, seed=3, sampler=sampler, features=features)

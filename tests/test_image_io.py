@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from troupe.backend.image_io import read_exr, srgb_encode, write_exr, write_png
+from troupe.backend.frame.image_io import read_exr, srgb_encode, write_exr, write_png
 
 MITSUBA = Path(__file__).resolve().parents[2] / "shared" / "refs" / "cornell-mitsuba-16384spp.exr"
 

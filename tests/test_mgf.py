@@ -355,7 +355,7 @@ def test_view_parse_fit_and_frame():
 
 
 def test_usd_round_trip_through_the_loader(tmp_path):
-    from troupe.backend.usd_loader import load_usd
+    from troupe.backend.scene.usd_loader import load_usd
 
     text = "m wall =\n\tc\n\t\tcxy 0.4 0.35\n\trd 0.5\nm lamp =\n\tc\n\ted 800\n" + SQUARE + CENTRE
     text += "m wall\nf a b c d\nm lamp\no bulb\nsph top 0.25\no\n"
@@ -382,7 +382,7 @@ def test_usd_round_trip_through_the_loader(tmp_path):
 @pytest.mark.slow
 @pytest.mark.parametrize("name,emitters", [("office", 3), ("soda", 5), ("conference", 24)])
 def test_paper_scene_converts(tmp_path, name, emitters):
-    from troupe.backend.usd_loader import load_usd
+    from troupe.backend.scene.usd_loader import load_usd
     from troupe.scenes import paper
 
     out, scene, caught = paper.build(name, out_dir=tmp_path)
@@ -408,9 +408,9 @@ def test_names_that_usd_cannot_take_are_made_valid(tmp_path):
 @pytest.mark.slow
 @pytest.mark.parametrize("name", ["office", "soda", "conference"])
 def test_paper_scene_renders_without_nan_or_inf(name):
-    from troupe.backend.tracer import PathTracer
-    from troupe.backend.usd_loader import load_usd
-    from troupe.backend.work import RenderSettings, WorkUnit
+    from troupe.backend.render.tracer import PathTracer
+    from troupe.backend.scene.usd_loader import load_usd
+    from troupe.backend.render.work import RenderSettings, WorkUnit
     from troupe.scenes.catalog import scene_path
 
     scene = load_usd(scene_path(name))  # the committed scene, as the benchmarks use it by name

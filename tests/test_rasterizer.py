@@ -6,9 +6,9 @@ import random
 import numpy as np
 import pytest
 
-from troupe.backend.master import plan_frame
-from troupe.backend.rasterizer import Rasterizer
-from troupe.backend.work import RenderSettings, TileResult
+from troupe.backend.frame.master import plan_frame
+from troupe.backend.frame.rasterizer import Rasterizer
+from troupe.backend.render.work import RenderSettings, TileResult
 
 SETTINGS = RenderSettings(20, 12, spp=7)
 
@@ -98,7 +98,7 @@ def test_denoising_features_are_means_over_all_samples_in_the_same_fixed_order()
 
 
 def test_features_are_summed_only_when_asked_for_and_a_tile_payload_carries_them_only_when_it_has_them():
-    from troupe.backend.payloads import PayloadError, tile_from_wire, tile_to_wire
+    from troupe.backend.frame.payloads import PayloadError, tile_from_wire, tile_to_wire
 
     units, all_tiles = tiles(4)
     assert "albedo" not in tile_to_wire(all_tiles[0]) and tile_from_wire(tile_to_wire(all_tiles[0])).albedo is None

@@ -16,11 +16,11 @@ ray = pytest.importorskip("ray", reason="the Ray engine needs the cluster extra:
 
 from engine_doubles import PatternTracer, tiny_scene  # noqa: E402
 from ray.cluster_utils import Cluster  # noqa: E402
-from troupe.backend import ray_engine, ray_hosting  # noqa: E402
-from troupe.backend.local_engine import LocalEngine  # noqa: E402
-from troupe.backend.master import RenderFailed, plan_frame  # noqa: E402
-from troupe.backend.ray_engine import RayEngine, VersionMismatch, mismatch_from_ray, version_differences  # noqa: E402
-from troupe.backend.work import RenderSettings  # noqa: E402
+from troupe.backend.engines import ray as ray_engine, ray_hosting  # noqa: E402
+from troupe.backend.engines.local import LocalEngine  # noqa: E402
+from troupe.backend.frame.master import RenderFailed, plan_frame  # noqa: E402
+from troupe.backend.engines.ray import RayEngine, VersionMismatch, mismatch_from_ray, version_differences  # noqa: E402
+from troupe.backend.render.work import RenderSettings  # noqa: E402
 
 TESTS = Path(__file__).resolve().parent
 SETTINGS = RenderSettings(64, 64, spp=8, max_depth=6, seed=5, features=True)
@@ -66,7 +66,7 @@ def cluster():
 
 @pytest.fixture(scope="module")
 def cornell():
-    from troupe.backend.usd_loader import load_usd
+    from troupe.backend.scene.usd_loader import load_usd
     from troupe.scenes.catalog import scene_path
 
     return load_usd(scene_path("cornell"))
@@ -105,7 +105,7 @@ def test_cornell_on_three_nodes_is_bitwise_the_local_engine_image(cluster, corne
 @pytest.mark.slow
 def test_the_command_renders_adaptively_on_ray_as_on_the_local_engine(cluster, tmp_path):
     from troupe.backend.cli import main
-    from troupe.backend.image_io import read_exr
+    from troupe.backend.frame.image_io import read_exr
 
     common = ["--spp", "128", "--resolution", "96x64", "--tile", "16", "--max-depth", "6", "--seed", "5",
               "--noise-threshold", "0.06", "--min-spp", "16", "--passes"]

@@ -26,8 +26,8 @@ import pytest
 
 pytest.importorskip("ray", reason="the Ray engine needs the cluster extra: pip install 'troupe[cluster]'")
 
-from troupe.backend.local_engine import LocalEngine  # noqa: E402
-from troupe.backend.work import RenderSettings  # noqa: E402
+from troupe.backend.engines.local import LocalEngine  # noqa: E402
+from troupe.backend.render.work import RenderSettings  # noqa: E402
 
 pytestmark = pytest.mark.slow
 
@@ -59,9 +59,9 @@ READY_SCRIPT = textwrap.dedent("""
 MASTER_SCRIPT = textwrap.dedent("""
     import json, sys
     import numpy as np
-    from troupe.backend.ray_engine import RayEngine
-    from troupe.backend.usd_loader import load_usd
-    from troupe.backend.work import RenderSettings
+    from troupe.backend.engines.ray import RayEngine
+    from troupe.backend.scene.usd_loader import load_usd
+    from troupe.backend.render.work import RenderSettings
     from troupe.scenes.catalog import scene_path
 
     address, out = sys.argv[1], sys.argv[2]
@@ -154,7 +154,7 @@ def hosts():
 
 def test_three_hosts_in_network_namespaces_render_the_local_engine_image(hosts, tmp_path):
     temp, ray_env = hosts
-    from troupe.backend.usd_loader import load_usd
+    from troupe.backend.scene.usd_loader import load_usd
     from troupe.scenes.catalog import scene_path
 
     with LocalEngine(actors=2) as engine:

@@ -15,16 +15,16 @@ from embreex.mesh_construction import TriangleMesh
 
 from chi2 import (chi2_survival, chi2_test, equal_area_edges, integrate_cells, frame_about, sidak_level,
                   uniform_theta_edges)
-from troupe.backend import sampling
-from troupe.backend.bsdfs import ggx, lambert, surface
-from troupe.backend.lights.disk import DiskLight
-from troupe.backend.lights.distant import DistantLight
-from troupe.backend.lights.dome import DomeLight
-from troupe.backend.lights.emissive_mesh import EmissiveMesh
-from troupe.backend.lights.light_set import LightSet
-from troupe.backend.lights.rect import RectLight
-from troupe.backend.lights.sphere import SphereLight
-from troupe.backend.scene_data import DOME, RECT, SPHERE, Camera, SceneData
+from troupe.backend.render import sampling
+from troupe.backend.render.bsdfs import ggx, lambert, surface
+from troupe.backend.render.lights.disk import DiskLight
+from troupe.backend.render.lights.distant import DistantLight
+from troupe.backend.render.lights.dome import DomeLight
+from troupe.backend.render.lights.emissive_mesh import EmissiveMesh
+from troupe.backend.render.lights.light_set import LightSet
+from troupe.backend.render.lights.rect import RectLight
+from troupe.backend.render.lights.sphere import SphereLight
+from troupe.backend.scene.scene_data import DOME, RECT, SPHERE, Camera, SceneData
 
 GGX_ALPHAS = (0.05, 0.3, 1.0)
 INCIDENT_DEGREES = (0.0, 45.0, 85.0)

@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from troupe.backend import rng, sobol
+from troupe.backend.render import rng, sobol
 from chi2 import chi2_survival
 
 PIXELS = (0, 7, 65535, 123456789)

@@ -7,11 +7,11 @@ import numpy as np
 import OpenEXR
 import pytest
 
-from troupe.backend import rng
-from troupe.backend.sampling import DiscreteCdf
-from troupe.backend.tracer import SAMPLER_MODULES, PathTracer
-from troupe.backend.usd_loader import load_usd
-from troupe.backend.work import RenderSettings, WorkUnit
+from troupe.backend.render import rng
+from troupe.backend.render.sampling import DiscreteCdf
+from troupe.backend.render.tracer import SAMPLER_MODULES, PathTracer
+from troupe.backend.scene.usd_loader import load_usd
+from troupe.backend.render.work import RenderSettings, WorkUnit
 from troupe.scenes.analytic import rect_plane_expected_radiance
 from troupe.scenes.catalog import scene_path, transformed_copy
 

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, UsdRender, UsdShade
 
-from troupe.backend.scene_data import DISK, DISTANT, DOME, RECT, SPHERE, SceneData
-from troupe.backend.usd_loader import SceneError, load_stage, load_usd
+from troupe.backend.scene.scene_data import DISK, DISTANT, DOME, RECT, SPHERE, SceneData
+from troupe.backend.scene.usd_loader import SceneError, load_stage, load_usd
 from troupe.scenes import analytic, cornell
 from troupe.scenes.catalog import scene_path, transformed_copy
 

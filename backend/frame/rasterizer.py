@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .work import TileResult, WorkUnit
+from ..render.work import TileResult, WorkUnit
 
 
 @dataclass

@@ -30,7 +30,7 @@ from troupe.protocol import Actor, MessageType, method
 
 from .payloads import PayloadError, settings_to_wire, tile_from_wire, unit_to_wire
 from .rasterizer import FrameImage, Rasterizer
-from .work import RenderSettings, TileResult, WorkUnit
+from ..render.work import RenderSettings, TileResult, WorkUnit
 
 log = logging.getLogger(__name__)
 

@@ -42,14 +42,14 @@ from ray.exceptions import RayError
 
 from troupe.protocol import Message, MessageType, encode
 
-from .local_engine import DEFAULT_TRACER, RenderResult, frame_result
-from .master import DEFAULT_HOPS, SAMPLES_PER_UNIT, TILE_SIZE, Master, RenderFailed, frame_units
-from .payloads import scene_digest
-from .rasterizer import Rasterizer
+from .local import DEFAULT_TRACER, RenderResult, frame_result
+from ..frame.master import DEFAULT_HOPS, SAMPLES_PER_UNIT, TILE_SIZE, Master, RenderFailed, frame_units
+from ..frame.payloads import scene_digest
+from ..frame.rasterizer import Rasterizer
 from .ray_hosting import ActorHost, RayChannel, host_versions
-from .rendering_actor import neighbour_table
-from .scene_data import SceneData
-from .work import RenderSettings, TileResult, WorkUnit
+from ..frame.rendering_actor import neighbour_table
+from ..scene.scene_data import SceneData
+from ..render.work import RenderSettings, TileResult, WorkUnit
 
 log = logging.getLogger(__name__)
 

@@ -36,9 +36,9 @@ import ray
 
 from troupe.protocol import PROTOCOL_VERSION, decode
 
-from .local_engine import load_object
-from .rendering_actor import RenderingActor
-from .scene_data import SceneData
+from .local import load_object
+from ..frame.rendering_actor import RenderingActor
+from ..scene.scene_data import SceneData
 
 # How long the master's poll, once it has a message, waits for more while the event loop still has queued work (a
 # poll costs the master about half a millisecond of CPU, and one core of it serves the whole troupe). The master's

@@ -53,7 +53,7 @@ from typing import Callable, Iterable
 import numpy as np
 
 from .master import SAMPLES_PER_UNIT, TILE_SIZE
-from .work import RenderSettings, TileResult, WorkUnit
+from ..render.work import RenderSettings, TileResult, WorkUnit
 
 RoundRunner = Callable[[list[WorkUnit]], Iterable[TileResult]]
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 
 from .sampling import square_to_disk
-from .scene_data import Camera
+from ..scene.scene_data import Camera
 
 
 class CameraRays:

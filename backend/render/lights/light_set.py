@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..sampling import DiscreteCdf, put_rows, take_rows
-from ..scene_data import DISK, DISTANT, DOME, RECT, SPHERE, SceneData
+from ...scene.scene_data import DISK, DISTANT, DOME, RECT, SPHERE, SceneData
 from .base import LightSample
 from .disk import DiskLight
 from .distant import DistantLight

@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .work import RenderSettings, TileResult, WorkUnit
+from ..render.work import RenderSettings, TileResult, WorkUnit
 
 
 class PayloadError(ValueError):

@@ -23,7 +23,7 @@ from .camera import CameraRays
 from .lights.light_set import LightSet
 from .sampling import (add_rows, dot, max3, normalize, orthonormal_basis, power_heuristic, put_rows, take_rows,
                        to_local, to_world)
-from .scene_data import SceneData
+from ..scene.scene_data import SceneData
 from .work import RenderSettings, TileResult, WorkUnit
 
 RR_DEPTH = 5  # Mitsuba's default: roulette starts after five bounces

@@ -29,8 +29,8 @@ from typing import Callable
 from troupe.protocol import Actor, MessageType, method
 
 from .payloads import PayloadError, require, settings_from_wire, tile_to_wire, unit_from_wire, unit_to_wire
-from .scene_data import SceneData
-from .work import RenderSettings, TileResult
+from ..scene.scene_data import SceneData
+from ..render.work import RenderSettings, TileResult
 
 log = logging.getLogger(__name__)
 
@@ -52,7 +52,7 @@ def open_inline_scene(payload: dict) -> tuple[SceneData, Callable[[], None]]:
 
 
 def default_tracer_factory(scene: SceneData, settings: RenderSettings, bvh=None):
-    from .tracer import PathTracer  # imported here so that a host can choose another tracer without embreex
+    from ..render.tracer import PathTracer  # imported here so that a host can choose another tracer without embreex
 
     return PathTracer(scene, settings, bvh=bvh)
 

@@ -41,17 +41,17 @@ import numpy as np
 
 from troupe.protocol import Message, MessageType, encode
 
-from .master import (DEFAULT_HOPS, SAMPLES_PER_UNIT, SILENCE_FLOOR, TILE_SIZE, Master, RenderCancelled, RenderFailed,
+from ..frame.master import (DEFAULT_HOPS, SAMPLES_PER_UNIT, SILENCE_FLOOR, TILE_SIZE, Master, RenderCancelled, RenderFailed,
                      frame_units)
-from .payloads import group_arrays, group_digests, scene_digest
-from .rasterizer import FrameImage, Rasterizer
-from .rendering_actor import PHASES, RenderingActor, neighbour_table
-from .scene_data import SceneData
-from .work import RenderSettings, TileResult, WorkUnit
+from ..frame.payloads import group_arrays, group_digests, scene_digest
+from ..frame.rasterizer import FrameImage, Rasterizer
+from ..frame.rendering_actor import PHASES, RenderingActor, neighbour_table
+from ..scene.scene_data import SceneData
+from ..render.work import RenderSettings, TileResult, WorkUnit
 
 log = logging.getLogger(__name__)
 
-DEFAULT_TRACER = "troupe.backend.tracer:PathTracer"
+DEFAULT_TRACER = "troupe.backend.render.tracer:PathTracer"
 _ALIGN = 64
 _LIVENESS_INTERVAL = 0.2  # seconds between checks that every worker process is still alive
 _STOP_GRACE = 3.0  # seconds a worker gets to stop after SHUTDOWN before it is terminated
