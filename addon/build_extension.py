@@ -54,11 +54,14 @@ def _pip(*args: str) -> None:
 
 
 def download_wheels(platform: str, into: Path) -> None:
-    """Download the dependency wheels for one platform into `into` (a pure-Python wheel serves them all)."""
+    """Download the dependency wheels for one platform, with their own dependencies (numba's llvmlite), into
+    `into` (a pure-Python wheel serves them all); the wheels of what Blender bundles are dropped again."""
     tags = [arg for tag in PLATFORM_TAGS[platform] for arg in ("--platform", tag)]
-    for spec in dependencies():
-        _pip("download", "--no-deps", "--only-binary", ":all:", "--python-version", PYTHON_VERSION,
-             "--implementation", "cp", *tags, "--dest", str(into), spec)
+    _pip("download", "--only-binary", ":all:", "--python-version", PYTHON_VERSION, "--implementation", "cp",
+         *tags, "--dest", str(into), *dependencies())
+    for wheel in into.glob("*.whl"):
+        if wheel.name.split("-")[0].lower().replace("_", "-") in BUNDLED_BY_BLENDER:
+            wheel.unlink()
 
 
 def troupe_wheel(into: Path) -> Path:

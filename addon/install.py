@@ -52,7 +52,12 @@ if module is None or "TROUPE" not in engines:
     print("TROUPE-ENABLE failed")
     sys.exit(1)
 bpy.ops.wm.save_userpref()
-print("TROUPE-ENABLE ok")
+# The tracer compiles here, once, rather than in the first render's actors.
+import time
+from troupe.backend.render.tracer import PathTracer
+start = time.perf_counter()
+PathTracer.warm()
+print(f"TROUPE-ENABLE ok; kernels ready in {{time.perf_counter() - start:.1f}} s")
 """
 
 
@@ -167,8 +172,9 @@ def install(binary: str, wheels: Path | None = None, cluster: bool = False, log=
     done = run_blender(binary, _ENABLE, factory=False)
     if "TROUPE-ENABLE ok" not in done.stdout:
         raise InstallError(f"Blender could not enable the add-on:\n{done.stdout[-3000:]}{done.stderr[-3000:]}")
-    log(f"troupe: enabled in Blender {version}; preferences saved. Choose Troupe under Render Properties > "
-        "Render Engine, or render with: blender -b FILE.blend -E TROUPE -f 1")
+    kernels = done.stdout.split("TROUPE-ENABLE ok; ")[1].splitlines()[0]
+    log(f"troupe: enabled in Blender {version}; preferences saved; {kernels}. Choose Troupe under Render "
+        "Properties > Render Engine, or render with: blender -b FILE.blend -E TROUPE -f 1")
     return info
 
 

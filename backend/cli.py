@@ -6,6 +6,7 @@
                   [--noise-threshold X] [--min-spp N]
     troupe blender ...        install or manage the Blender add-on (troupe.addon.install)
     troupe scenes build       regenerate the converted and analytic scenes in scenes/
+    troupe warm               compile the tracer's kernels into this host's cache (set-up does this once)
 
 SCENE is a USD file or the name of a scene in scenes/ ("cornell"). Bad input (a missing file, an invalid scene,
 bad arguments) prints one line and exits with 2; a failed render exits with 1; an interrupted one with 130.
@@ -111,6 +112,9 @@ def parser() -> argparse.ArgumentParser:
     scenes = commands.add_parser("scenes", help="the project's scenes")
     scenes.add_argument("action", choices=["build"], help="build: regenerate the converted and analytic scenes")
     scenes.set_defaults(run=_scenes)
+
+    warm = commands.add_parser("warm", help="compile the tracer's kernels into this host's cache")
+    warm.set_defaults(run=_warm)
     return top
 
 
@@ -282,6 +286,18 @@ def _blender(argv: list[str]) -> int:
     except ImportError as err:
         raise UsageError(f"the Blender add-on installer is not available: {err}") from None
     return install.main(argv) or 0
+
+
+def _warm(args) -> int:
+    import time
+
+    from .render.jit import KERNEL_CACHE
+    from .render.tracer import PathTracer
+
+    start = time.perf_counter()
+    PathTracer.warm()
+    print(f"troupe: kernels ready in {KERNEL_CACHE} ({time.perf_counter() - start:.1f} s)")
+    return 0
 
 
 def _scenes(args) -> int:

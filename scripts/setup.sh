@@ -16,4 +16,6 @@ fi
 [ -x .venv/bin/python ] || "$PYTHON" -m venv .venv
 .venv/bin/python -m pip install -q --upgrade pip
 .venv/bin/python -m pip install -q -e .
+# Compiles the tracer once for this host, so that no render waits for it.
+.venv/bin/troupe warm
 echo "setup: .venv/bin/troupe is ready"

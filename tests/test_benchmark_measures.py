@@ -41,9 +41,10 @@ def test_query_costs_are_measured_for_each_query():
     scene = load_usd(speed.CORNELL_USD)
     from troupe.backend.render.tracer import PathTracer
 
-    embree = PathTracer(scene, RenderSettings(8, 8)).embree
+    geometry = PathTracer(scene, RenderSettings(8, 8)).geometry
     rng = np.random.default_rng(0)
-    origins = np.full((4096, 3), 278.0, np.float32)
-    directions = rng.standard_normal((4096, 3)).astype(np.float32)
-    cost = embree_floor.ns_per_ray(embree, origins, directions, repeats=1)
-    assert set(cost) == set(embree_floor.QUERIES) and all(np.isfinite(v) and v >= 0 for v in cost.values())
+    origins = np.full((4096, 3), 278.0)
+    directions = rng.standard_normal((4096, 3))
+    directions /= np.linalg.norm(directions, axis=1)[:, None]
+    cost = embree_floor.ns_per_ray(geometry, origins, directions, repeats=1)
+    assert set(cost) == set(embree_floor.QUERIES) and all(np.isfinite(v) and v > 0 for v in cost.values())

@@ -57,8 +57,8 @@ def test_the_zip_holds_the_addon_its_manifest_and_every_listed_wheel(extension):
     assert "build_extension.py" not in names and not any("__pycache__" in n for n in names)
     listed = [line for line in manifest.splitlines() if line.startswith("wheels = ")][0]
     wheels = sorted(n for n in names if n.startswith("wheels/"))
-    assert [w.split("/")[1].split("-")[0].lower() for w in wheels] == ["embreex", "msgpack", "openexr", "tqdm",
-                                                                       "troupe"]
+    assert [w.split("/")[1].split("-")[0].lower() for w in wheels] == ["embreex", "llvmlite", "msgpack", "numba",
+                                                                       "openexr", "tqdm", "troupe"]
     assert all(f'"./{w}"' in listed for w in wheels)
     assert 'platforms = ["linux-x64"]' in manifest
 
@@ -82,7 +82,7 @@ def test_the_extension_installs_registers_troupe_and_renders(extension, tmp_path
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
     assert "ENGINE-MODULE bl_ext.user_default.troupe.engine" in done.stdout
     site = next((home / ".config" / "blender").glob("*/extensions/.local/lib/python3.11/site-packages"))
-    assert {"embreex", "msgpack", "troupe"} <= {p.name for p in site.iterdir()}
+    assert {"embreex", "llvmlite", "msgpack", "numba", "troupe"} <= {p.name for p in site.iterdir()}
     import OpenEXR
 
     with OpenEXR.File(str(image)) as exr:

@@ -81,7 +81,7 @@ def test_no_block_is_left_after_close_even_those_replaced_between_frames():
 
 def test_a_tracer_shares_a_bvh_only_of_the_same_geometry():
     previous = PathTracer(tiny_scene(), SETTINGS)
-    assert PathTracer(camera_moved(), SETTINGS, bvh=previous).embree is previous.embree
+    assert PathTracer(camera_moved(), SETTINGS, bvh=previous).geometry is previous.geometry
     moved = tiny_scene()
     moved.triangles = moved.triangles * np.float32(2.0)
     with pytest.raises(ValueError, match="same triangles"):

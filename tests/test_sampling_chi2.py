@@ -17,14 +17,9 @@ from chi2 import (chi2_survival, chi2_test, equal_area_edges, integrate_cells, f
                   uniform_theta_edges)
 from troupe.backend.render import sampling
 from troupe.backend.render.bsdfs import ggx, lambert, surface
-from troupe.backend.render.lights.disk import DiskLight
-from troupe.backend.render.lights.distant import DistantLight
-from troupe.backend.render.lights.dome import DomeLight
 from troupe.backend.render.lights.emissive_mesh import EmissiveMesh
-from troupe.backend.render.lights.light_set import LightSet
-from troupe.backend.render.lights.rect import RectLight
-from troupe.backend.render.lights.sphere import SphereLight
-from troupe.backend.scene.scene_data import DOME, RECT, SPHERE, Camera, SceneData
+from troupe.backend.render.lights.light_set import Light, LightSet
+from troupe.backend.scene.scene_data import DISK, DISTANT, DOME, RECT, SPHERE, Camera, SceneData
 
 GGX_ALPHAS = (0.05, 0.3, 1.0)
 INCIDENT_DEGREES = (0.0, 45.0, 85.0)
@@ -271,25 +266,26 @@ def light_case(name: str):
     p = SHADING_POINT
     if name.startswith("rect"):
         centre = np.array([0.5, 0.4, 2.0]) if name == "rect" else np.array([2.5, 0.0, 0.25])
-        light = RectLight(transform(centre, [0.3, 0.1, 1.0] if name == "rect" else -GRAZING_RECT_EMITS),
+        light = Light.of(RECT, transform(centre, [0.3, 0.1, 1.0] if name == "rect" else -GRAZING_RECT_EMITS),
                           np.array([4.0, 4.0, 4.0]), np.array([1.5, 0.7]))
         density, axis, edges = area_density(light, p), centre - p, uniform_theta_edges(24, 0.6)
     elif name == "disk":
         centre = np.array([-0.4, 0.6, 1.5])
-        light = DiskLight(transform(centre, [-0.2, 0.3, 1.0]), np.array([2.0, 1.0, 0.5]), np.array([0.6, 0.0]))
+        light = Light.of(DISK, transform(centre, [-0.2, 0.3, 1.0]), np.array([2.0, 1.0, 0.5]), np.array([0.6, 0.0]))
         density, axis, edges = area_density(light, p), centre - p, uniform_theta_edges(24, 0.5)
     elif name.startswith("sphere"):
         centre = np.array([0.5, 0.2, 0.6]) if name == "sphere near" else np.array([3.0, -4.0, 10.0])
-        light = SphereLight(transform(centre, [0, 0, 1]), np.array([1.0, 1.0, 1.0]), np.array([0.4, 0.0]))
+        light = Light.of(SPHERE, transform(centre, [0, 0, 1]), np.array([1.0, 1.0, 1.0]), np.array([0.4, 0.0]))
         half = math.asin(0.4 / np.linalg.norm(centre - p))
         density, axis, edges = area_density(light, p), centre - p, cone_edges(half)
     elif name.startswith("distant"):
         half = 0.05 if name.endswith("narrow") else 0.7
         toward = np.array([0.2, -0.5, 1.0])
-        light = DistantLight(transform([0, 0, 0], toward), np.array([1.0, 1.0, 1.0]), np.array([half, 0.0]), 5.0)
+        light = Light.of(DISTANT, transform([0, 0, 0], toward), np.array([1.0, 1.0, 1.0]), np.array([half, 0.0]),
+                         scene_radius=5.0)
         density, axis, edges = infinite_density(light), toward, cone_edges(half)
     elif name == "dome":
-        light = DomeLight(np.array([0.5, 0.5, 0.5]), 5.0)
+        light = Light.of(DOME, np.eye(4), np.array([0.5, 0.5, 0.5]), np.zeros(2), scene_radius=5.0)
         density, axis, edges = infinite_density(light), (0, 0, 1), equal_area_edges(24)
     elif name == "emissive mesh":
         scene = emissive_scene()

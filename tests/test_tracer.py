@@ -7,9 +7,9 @@ import numpy as np
 import OpenEXR
 import pytest
 
-from troupe.backend.render import rng
-from troupe.backend.render.sampling import DiscreteCdf
-from troupe.backend.render.tracer import SAMPLER_MODULES, PathTracer
+from troupe.backend.render import rng, sobol
+from troupe.backend.render.sampling import sample_discrete
+from troupe.backend.render.tracer import PathTracer
 from troupe.backend.scene.usd_loader import load_usd
 from troupe.backend.render.work import RenderSettings, WorkUnit
 from troupe.scenes.analytic import rect_plane_expected_radiance
@@ -91,9 +91,8 @@ def test_halves_split_by_sample_parity_from_any_start(cornell):
                                    atol=1e-6)
 
 
-@pytest.mark.parametrize("sampler", sorted(SAMPLER_MODULES))
-def test_draws_made_together_are_the_draws_made_one_at_a_time(sampler):
-    module = SAMPLER_MODULES[sampler]
+@pytest.mark.parametrize("module", [sobol, rng], ids=["sobol", "independent"])
+def test_draws_made_together_are_the_draws_made_one_at_a_time(module):
     keys = rng.path_keys(1, 2, np.repeat(np.arange(40), 8), np.tile(np.arange(3, 11), 40))
     groups = [(12, 1), (13, 2), (15, 1), (16, 2), (18, 1)]
     for (dim, width), draw in zip(groups, module.uniforms(keys, groups)):
@@ -275,9 +274,8 @@ def test_a_camera_ray_that_escapes_has_the_world_colour_as_albedo_and_no_normal(
     np.testing.assert_allclose(tile.albedo / 2, 1.0, atol=1e-6)
 
 
-def test_discrete_cdf_inverts_as_searchsorted_does():
-    # The short scan, the guide table, and its fallback when a bucket holds too many entries (2000 tiny ones in
-    # the first) all choose searchsorted's entry, at random numbers and exactly at and just below each boundary.
+def test_discrete_choice_inverts_the_cdf_at_and_between_its_boundaries():
+    # At random numbers and exactly at and just below each boundary, with empty entries and 2000 tiny ones.
     generator = np.random.default_rng(5)
     pmfs = [np.array([1.0]), np.array([0.3, 0.0, 0.7]), generator.random(12), generator.random(500),
             np.concatenate([np.full(2000, 1e-7), [1.0], np.zeros(3)])]
@@ -287,4 +285,4 @@ def test_discrete_cdf_inverts_as_searchsorted_does():
         u = np.concatenate([generator.random(20_000), cdf[:-1], np.nextafter(cdf[:-1], 0.0),
                             [0.0, np.nextafter(1.0, 0.0)]])
         expected = np.minimum(np.searchsorted(cdf, u, side="right"), len(cdf) - 1)
-        assert np.array_equal(DiscreteCdf(cdf).sample(u), expected), len(cdf)
+        assert np.array_equal([sample_discrete(cdf, v) for v in u], expected), len(cdf)

@@ -223,6 +223,13 @@ def load_object(spec: str):
     return getattr(importlib.import_module(module), attribute)
 
 
+def warm_tracer(factory) -> None:
+    """Lets a tracer that compiles (see PathTracer.warm) do so as its worker starts, not in its first unit."""
+    warm = getattr(factory, "warm", None)
+    if warm is not None:
+        warm()
+
+
 def _worker_main(name: str, queues: dict[str, mp.Queue], to_master, neighbours: list[str], tracer: str,
                  parent: int) -> None:
     # Ctrl-C reaches the whole process group; the parent decides how the workers stop.
@@ -240,7 +247,9 @@ def _worker_main(name: str, queues: dict[str, mp.Queue], to_master, neighbours: 
 
     channels = {n: QueueChannel(q) for n, q in queues.items() if n != name}
     channels["master"] = PipeChannel(to_master)
-    actor = RenderingActor(name, channels, inbox, neighbours=neighbours, tracer_factory=load_object(tracer),
+    factory = load_object(tracer)
+    warm_tracer(factory)
+    actor = RenderingActor(name, channels, inbox, neighbours=neighbours, tracer_factory=factory,
                            open_scene=SharedSceneOpener())
     actor.peers.update(channels)
     actor.event_loop()

@@ -36,7 +36,7 @@ import ray
 
 from troupe.protocol import PROTOCOL_VERSION, decode
 
-from .local import load_object
+from .local import load_object, warm_tracer
 from ..frame.rendering_actor import RenderingActor
 from ..scene.scene_data import SceneData
 
@@ -151,8 +151,10 @@ class ActorHost:
         actor's counters."""
         channels = {name: RayChannel(handle) for name, handle in peers.items() if name != self.name}
         channels["master"] = self._outbox
+        factory = load_object(self._tracer)
+        warm_tracer(factory)  # while the mail already queues up
         self._actor = RenderingActor(self.name, channels, self._receive, neighbours=neighbours,
-                                     tracer_factory=load_object(self._tracer), open_scene=self._open_scene)
+                                     tracer_factory=factory, open_scene=self._open_scene)
         self._actor.peers.update(channels)
         self._actor.event_loop()
         return dict(self._actor.counters)

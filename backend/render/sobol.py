@@ -10,7 +10,7 @@ which keeps aligned blocks whole) and Owen-scramble the point's coordinates, whi
 uniformly distributed, so estimates stay unbiased (Burley 2020, "Practical Hash-based Owen Scrambling", with the
 hash-based nested uniform scramble of Laine and Karras). Everything is a pure function of the path's key and the
 dimension, as `rng`'s independent numbers are; a sample's two halves (even and odd sample indices) each remain an
-unbiased estimate. `uniforms` draws several calls' points in one pass per step, the same numbers as one call each.
+unbiased estimate. The scalar `point1` and `point2` are what the kernel calls; `uniforms` loops over them.
 """
 from __future__ import annotations
 
@@ -18,38 +18,78 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from .rng import mix, reverse_bits, split_rows, word
+from .jit import njit
+from .rng import mix, reverse32, split_rows
 
-_U32 = np.uint32
-_LK = tuple(_U32(c) for c in (0x6C50B47C, 0xB82F1E52, 0xC7AFE638, 0x8D22F6E6))
-# The second Sobol dimension's generator matrix is Pascal's triangle mod 2: output bit m (counted from the top) is
-# the parity of the index bits j with j ⊇ m, a superset sum over the 5 bits of a bit position.
-_SUPERSET_STEPS = tuple((_U32(1 << b), _U32(m)) for b, m in
-                        enumerate((0x55555555, 0x33333333, 0x0F0F0F0F, 0x00FF00FF, 0x0000FFFF)))
-_HASH32 = (_U32(0x9E3779B1), _U32(0x85EBCA6B), _U32(16), _U32(13))
-_S32 = np.uint64(32)
-_DIMENSION_STEP = 0xD1B54A32D192ED03  # an odd constant, so each dimension gets other seeds
+_LOW32 = np.uint64(0xFFFFFFFF)
+_DIMENSION_STEP = np.uint64(0xD1B54A32D192ED03)  # an odd constant, so each dimension gets other seeds
 _TO_UNIT = 1.0 / float(1 << 32)
 
 
-def _laine_karras(x: np.ndarray) -> np.ndarray:
-    """Overwrites x, already offset by its seed, with a bijection of uint32 whose output bit r depends only on input
-    bits ≤ r (and the seed)."""
-    product = np.empty_like(x)
-    for c in _LK:
-        np.multiply(x, c, out=product)
-        x ^= product
-    return x
+@njit
+def _laine_karras(x):
+    """A bijection of 32-bit words (x already offset by its seed) whose output bit r depends only on input bits
+    <= r: the nested uniform scramble, applied to bit-reversed values."""
+    x = (x ^ (x * np.uint64(0x6C50B47C))) & _LOW32
+    x = (x ^ (x * np.uint64(0xB82F1E52))) & _LOW32
+    x = (x ^ (x * np.uint64(0xC7AFE638))) & _LOW32
+    return (x ^ (x * np.uint64(0x8D22F6E6))) & _LOW32
 
 
-def _second_seed(seed: np.ndarray) -> np.ndarray:
-    step, multiplier, shift_a, shift_b = _HASH32
-    out = seed ^ step
-    out *= multiplier
-    out ^= out >> shift_a
-    out *= step
-    out ^= out >> shift_b
-    return out
+@njit
+def _second_seed(seed):
+    out = ((seed ^ np.uint64(0x9E3779B1)) * np.uint64(0x85EBCA6B)) & _LOW32
+    out ^= out >> np.uint64(16)
+    out = (out * np.uint64(0x9E3779B1)) & _LOW32
+    return out ^ (out >> np.uint64(13))
+
+
+@njit
+def _scrambled_index(key0, key1, dim):
+    """The sample's index in the pixel's shuffled order, and the scramble seed of the first coordinate: both from
+    the pixel's hash and the dimension only (the key holds the index already reversed, see rng.sample_word)."""
+    bits = mix(key0 ^ (np.uint64(dim + 1) * _DIMENSION_STEP))
+    index = reverse32(_laine_karras((key1 + bits) & _LOW32))
+    return index, bits >> np.uint64(32)
+
+
+@njit
+def point1(key0, key1, dim):
+    """A stratified uniform number in [0, 1) for dimension `dim`."""
+    index, seed_x = _scrambled_index(key0, key1, dim)
+    # Owen scrambling the van der Corput point reverse(index) is reverse(LK(index)).
+    return float(reverse32(_laine_karras((index + seed_x) & _LOW32))) * _TO_UNIT
+
+
+@njit
+def point2(key0, key1, dim):
+    """Dimensions `dim` and `dim + 1` as one stratified 2D point; its x is point1(key0, key1, dim)."""
+    index, seed_x = _scrambled_index(key0, key1, dim)
+    x = float(reverse32(_laine_karras((index + seed_x) & _LOW32))) * _TO_UNIT
+    # Sobol's second dimension: its generator matrix is Pascal's triangle mod 2, so output bit m (from the top) is
+    # the parity of the index bits j with j a superset of m, a superset sum over the 5 bits of a bit position.
+    second = index
+    second ^= (second >> np.uint64(1)) & np.uint64(0x55555555)
+    second ^= (second >> np.uint64(2)) & np.uint64(0x33333333)
+    second ^= (second >> np.uint64(4)) & np.uint64(0x0F0F0F0F)
+    second ^= (second >> np.uint64(8)) & np.uint64(0x00FF00FF)
+    second ^= (second >> np.uint64(16)) & np.uint64(0x0000FFFF)
+    y = float(reverse32(_laine_karras((second + _second_seed(seed_x)) & _LOW32))) * _TO_UNIT
+    return x, y
+
+
+@njit
+def _rows(keys, dims, widths):
+    rows = np.empty((widths.sum(), len(keys)))
+    r = 0
+    for g in range(len(dims)):
+        for i in range(len(keys)):
+            if widths[g] == 1:
+                rows[r, i] = point1(keys[i, 0], keys[i, 1], dims[g])
+            else:
+                rows[r, i], rows[r + 1, i] = point2(keys[i, 0], keys[i, 1], dims[g])
+        r += widths[g]
+    return rows
 
 
 def uniform(keys: np.ndarray, dim: int) -> np.ndarray:
@@ -64,36 +104,9 @@ def uniform2(keys: np.ndarray, dim: int) -> np.ndarray:
 
 def uniforms(keys: np.ndarray, groups: Sequence[tuple[int, int]]) -> list[np.ndarray]:
     """Several draws at once: a group (dim, 1) gives what uniform(keys, dim) gives, (dim, 2) what
-    uniform2(keys, dim) gives, the same numbers, computed a step at a time for all groups together."""
+    uniform2(keys, dim) gives."""
     if any(width not in (1, 2) for _, width in groups):
         raise ValueError(f"draws are of one or two dimensions, not {[width for _, width in groups]}")
-    n = len(keys)
-    # 2D groups first, so that each one's two coordinates become adjacent rows of the result.
-    order = sorted(range(len(groups)), key=lambda g: -groups[g][1])
-    pairs = sum(groups[g][1] == 2 for g in order)
-    # Scramble seeds from the pixel's hash and the dimension only: the low half for the index, the high half for
-    # the first coordinate.
-    bits = mix(keys[:, 0] ^ np.array([word((groups[g][0] + 1) * _DIMENSION_STEP) for g in order], np.uint64)[:, None])
-    # Nested uniform scramble of the index's bits from the top: bit j of the result depends on bits ≥ j only. The
-    # key holds the index already reversed (see rng.path_keys); the sum's low 32 bits are index + low seed.
-    index = np.empty((len(order), n), _U32)
-    np.add(keys[:, 1], bits, out=index, casting="unsafe")
-    reverse_bits(_laine_karras(index), inplace=True)
-    seed_x = (bits >> _S32).astype(_U32)
-    coordinates = np.empty((len(order) + pairs, n), _U32)
-    xy = coordinates[:2 * pairs].reshape(pairs, 2, n)
-    np.add(index[:pairs], seed_x[:pairs], out=xy[:, 0])
-    np.add(index[pairs:], seed_x[pairs:], out=coordinates[2 * pairs:])
-    second, shifted = index[:pairs], np.empty((pairs, n), _U32)
-    for shift, mask in _SUPERSET_STEPS:
-        np.right_shift(second, shift, out=shifted)
-        shifted &= mask
-        second ^= shifted
-    np.add(second, _second_seed(seed_x[:pairs]), out=xy[:, 1])
-    # Owen scrambling the van der Corput point reverse(index) is reverse(LK(index)); likewise the second dimension.
-    points = np.multiply(reverse_bits(_laine_karras(coordinates), inplace=True), _TO_UNIT)
-    draws = split_rows(points, [groups[g][1] for g in order])
-    result = [None] * len(groups)
-    for g, draw in zip(order, draws):
-        result[g] = draw
-    return result
+    dims = np.array([dim for dim, _ in groups], np.int64)
+    widths = np.array([width for _, width in groups], np.int64)
+    return split_rows(_rows(np.ascontiguousarray(keys), dims, widths), list(widths))

@@ -1,13 +1,15 @@
 """The GGX (Trowbridge–Reitz) microfacet reflection lobe with Schlick's Fresnel.
 
 Sampling draws visible normals (Heitz 2018, "Sampling the GGX Distribution of Visible Normals"), so the sample
-weight stays bounded at grazing angles. All directions are local: +z is the shading normal.
+weight stays bounded at grazing angles. All directions are local: +z is the shading normal. Evaluated in float64,
+because at its smallest alpha D's peak is a difference of nearly equal numbers. The scalar functions are the
+kernel's; the array forms loop over them, for tests.
 """
 from __future__ import annotations
 
 import numpy as np
 
-from ..sampling import dot, normalize, vec3
+from ..jit import njit
 
 # Below this alpha the lobe is a near-mirror: sampling still works, but D's peak would overflow the weights.
 MIN_ALPHA = 1e-3
@@ -17,71 +19,150 @@ def alpha_from_roughness(roughness: np.ndarray) -> np.ndarray:
     return np.maximum(roughness * roughness, MIN_ALPHA)
 
 
-def distribution(wm: np.ndarray, alpha: np.ndarray) -> np.ndarray:
+@njit
+def distribution1(mz, alpha):
+    if mz <= 0.0:
+        return 0.0
     a2 = alpha * alpha
-    cos2 = wm[:, 2] ** 2
-    denom = cos2 * (a2 - 1.0) + 1.0
-    return np.where(wm[:, 2] > 0, a2 / (np.pi * denom * denom), 0.0)
+    denom = mz * mz * (a2 - 1.0) + 1.0
+    return a2 / (np.pi * denom * denom)
 
 
-def smith_lambda(w: np.ndarray, alpha: np.ndarray) -> np.ndarray:
-    cos2 = np.maximum(w[:, 2] ** 2, 1e-300)
-    tan2 = np.maximum(1.0 - cos2, 0.0) / cos2
+@njit
+def smith_lambda1(wz, alpha):
+    cos2 = max(wz * wz, 1e-300)
+    tan2 = max(1.0 - cos2, 0.0) / cos2
     return 0.5 * (np.sqrt(1.0 + alpha * alpha * tan2) - 1.0)
 
 
-def smith_g1(w: np.ndarray, alpha: np.ndarray) -> np.ndarray:
-    return 1.0 / (1.0 + smith_lambda(w, alpha))
-
-
-def fresnel_schlick(f0: np.ndarray, cos_theta: np.ndarray) -> np.ndarray:
-    m = np.clip(1.0 - cos_theta, 0.0, 1.0)
+@njit
+def schlick1(f0, cos_theta):
+    m = min(max(1.0 - cos_theta, 0.0), 1.0)
     m5 = (m * m) * (m * m) * m
-    return f0 + (1.0 - f0) * m5[:, None]
+    return f0 + (1.0 - f0) * m5
 
 
-def _half_vector(wo: np.ndarray, wi: np.ndarray) -> np.ndarray:
-    return normalize(wo + wi)
+@njit
+def _half(wox, woy, woz, wix, wiy, wiz):
+    hx, hy, hz = wox + wix, woy + wiy, woz + wiz
+    length = np.sqrt(hx * hx + hy * hy + hz * hz)
+    if length == 0.0:
+        return hx, hy, hz
+    return hx / length, hy / length, hz / length
+
+
+@njit
+def eval1(f0r, f0g, f0b, alpha, wox, woy, woz, wix, wiy, wiz):
+    """f · cosθi = F D G2 / (4 cosθo); zero unless both directions are above the surface."""
+    if woz <= 0.0 or wiz <= 0.0:
+        return 0.0, 0.0, 0.0
+    mx, my, mz = _half(wox, woy, woz, wix, wiy, wiz)
+    g2 = 1.0 / (1.0 + smith_lambda1(woz, alpha) + smith_lambda1(wiz, alpha))
+    value = distribution1(mz, alpha) * g2 / (4.0 * woz)
+    cos_h = abs(wox * mx + woy * my + woz * mz)
+    return schlick1(f0r, cos_h) * value, schlick1(f0g, cos_h) * value, schlick1(f0b, cos_h) * value
+
+
+@njit
+def pdf1(alpha, wox, woy, woz, wix, wiy, wiz):
+    """Solid-angle density of `sample1`: D_wo(wm) / (4 |wo·wm|)."""
+    if woz <= 0.0 or wiz <= 0.0:
+        return 0.0
+    mx, my, mz = _half(wox, woy, woz, wix, wiy, wiz)
+    wo_dot_m = wox * mx + woy * my + woz * mz
+    if wo_dot_m <= 0.0:
+        return 0.0
+    visible = distribution1(mz, alpha) * wo_dot_m / ((1.0 + smith_lambda1(woz, alpha)) * woz)
+    return visible / (4.0 * wo_dot_m)
+
+
+@njit
+def visible_normal1(alpha, wox, woy, woz, u1, u2):
+    # Stretch the view direction to the unit-roughness configuration, sample the projected hemisphere, unstretch.
+    vx, vy, vz = alpha * wox, alpha * woy, woz
+    length = np.sqrt(vx * vx + vy * vy + vz * vz)
+    vx, vy, vz = vx / length, vy / length, vz / length
+    len2 = vx * vx + vy * vy
+    if len2 > 0.0:
+        inv = 1.0 / np.sqrt(len2)
+        t1x, t1y = -vy * inv, vx * inv
+    else:
+        t1x, t1y = 1.0, 0.0
+    t2x, t2y, t2z = vy * 0.0 - vz * t1y, vz * t1x, vx * t1y - vy * t1x  # v × t1, with t1's z = 0
+    r, phi = np.sqrt(u1), 2.0 * np.pi * u2
+    p1, p2 = r * np.cos(phi), r * np.sin(phi)
+    s = 0.5 * (1.0 + vz)
+    p2 = (1.0 - s) * np.sqrt(max(0.0, 1.0 - p1 * p1)) + s * p2
+    p3 = np.sqrt(max(0.0, 1.0 - p1 * p1 - p2 * p2))
+    nx = p1 * t1x + p2 * t2x + p3 * vx
+    ny = p1 * t1y + p2 * t2y + p3 * vy
+    nz = p2 * t2z + p3 * vz
+    mx, my, mz = alpha * nx, alpha * ny, max(nz, 1e-12)
+    length = np.sqrt(mx * mx + my * my + mz * mz)
+    return mx / length, my / length, mz / length
+
+
+@njit
+def sample1(alpha, wox, woy, woz, u1, u2):
+    mx, my, mz = visible_normal1(alpha, wox, woy, woz, u1, u2)
+    c = 2.0 * (wox * mx + woy * my + woz * mz)
+    return c * mx - wox, c * my - woy, c * mz - woz
+
+
+@njit
+def _eval_all(f0, alpha, wo, wi):
+    out = np.empty((len(wo), 3))
+    for i in range(len(wo)):
+        out[i, 0], out[i, 1], out[i, 2] = eval1(f0[i, 0], f0[i, 1], f0[i, 2], alpha[i], wo[i, 0], wo[i, 1],
+                                                wo[i, 2], wi[i, 0], wi[i, 1], wi[i, 2])
+    return out
+
+
+@njit
+def _pdf_all(alpha, wo, wi):
+    out = np.empty(len(wo))
+    for i in range(len(wo)):
+        out[i] = pdf1(alpha[i], wo[i, 0], wo[i, 1], wo[i, 2], wi[i, 0], wi[i, 1], wi[i, 2])
+    return out
+
+
+@njit
+def _sample_all(alpha, wo, u):
+    out = np.empty((len(wo), 3))
+    for i in range(len(wo)):
+        out[i, 0], out[i, 1], out[i, 2] = sample1(alpha[i], wo[i, 0], wo[i, 1], wo[i, 2], u[i, 0], u[i, 1])
+    return out
+
+
+def _f64(a: np.ndarray) -> np.ndarray:
+    return np.ascontiguousarray(a, np.float64)
 
 
 def eval_cos(f0: np.ndarray, alpha: np.ndarray, wo: np.ndarray, wi: np.ndarray) -> np.ndarray:
-    """f · cosθi = F D G2 / (4 cosθo); zero unless both directions are above the surface."""
-    wm = _half_vector(wo, wi)
-    valid = (wo[:, 2] > 0) & (wi[:, 2] > 0)
-    g2 = 1.0 / (1.0 + smith_lambda(wo, alpha) + smith_lambda(wi, alpha))
-    value = distribution(wm, alpha) * g2 / (4.0 * np.where(valid, wo[:, 2], 1.0))
-    fresnel = fresnel_schlick(f0, np.abs(dot(wo, wm)))
-    return fresnel * np.where(valid, value, 0.0)[:, None]
+    return _eval_all(_f64(f0), _f64(alpha), _f64(wo), _f64(wi))
 
 
 def pdf(alpha: np.ndarray, wo: np.ndarray, wi: np.ndarray) -> np.ndarray:
-    """Solid-angle density of `sample`: D_wo(wm) / (4 |wo·wm|)."""
-    wm = _half_vector(wo, wi)
-    valid = (wo[:, 2] > 0) & (wi[:, 2] > 0)
-    wo_dot_m = dot(wo, wm)
-    visible = smith_g1(wo, alpha) * np.maximum(wo_dot_m, 0.0) * distribution(wm, alpha)
-    visible /= np.where(valid, wo[:, 2], 1.0)
-    return np.where(valid & (wo_dot_m > 0), visible / (4.0 * np.where(wo_dot_m > 0, wo_dot_m, 1.0)), 0.0)
-
-
-def sample_visible_normal(alpha: np.ndarray, wo: np.ndarray, u: np.ndarray) -> np.ndarray:
-    # Stretch the view direction to the unit-roughness configuration, sample the projected hemisphere, unstretch.
-    vh = normalize(vec3(alpha * wo[:, 0], alpha * wo[:, 1], wo[:, 2]))
-    len2 = vh[:, 0] ** 2 + vh[:, 1] ** 2
-    inv_len = np.where(len2 > 0, 1.0 / np.sqrt(np.where(len2 > 0, len2, 1.0)), 0.0)
-    t1 = vec3(np.where(len2 > 0, -vh[:, 1] * inv_len, 1.0), vh[:, 0] * inv_len, np.zeros_like(len2))
-    t2 = np.cross(vh, t1)
-    r = np.sqrt(u[:, 0])
-    phi = 2.0 * np.pi * u[:, 1]
-    p1 = r * np.cos(phi)
-    p2 = r * np.sin(phi)
-    s = 0.5 * (1.0 + vh[:, 2])
-    p2 = (1.0 - s) * np.sqrt(np.maximum(0.0, 1.0 - p1 * p1)) + s * p2
-    p3 = np.sqrt(np.maximum(0.0, 1.0 - p1 * p1 - p2 * p2))
-    nh = p1[:, None] * t1 + p2[:, None] * t2 + p3[:, None] * vh
-    return normalize(vec3(alpha * nh[:, 0], alpha * nh[:, 1], np.maximum(nh[:, 2], 1e-12)))
+    return _pdf_all(_f64(alpha), _f64(wo), _f64(wi))
 
 
 def sample(alpha: np.ndarray, wo: np.ndarray, u: np.ndarray) -> np.ndarray:
-    wm = sample_visible_normal(alpha, wo, u)
-    return 2.0 * dot(wo, wm)[:, None] * wm - wo
+    return _sample_all(_f64(alpha), _f64(wo), _f64(u))
+
+
+@njit
+def _distribution_all(mz, alpha):
+    return np.array([distribution1(mz[i], alpha[i]) for i in range(len(mz))])
+
+
+@njit
+def _smith_g1_all(wz, alpha):
+    return np.array([1.0 / (1.0 + smith_lambda1(wz[i], alpha[i])) for i in range(len(wz))])
+
+
+def distribution(wm: np.ndarray, alpha: np.ndarray) -> np.ndarray:
+    return _distribution_all(_f64(wm[:, 2]), _f64(np.broadcast_to(alpha, len(wm))))
+
+
+def smith_g1(w: np.ndarray, alpha: np.ndarray) -> np.ndarray:
+    return _smith_g1_all(_f64(w[:, 2]), _f64(np.broadcast_to(alpha, len(w))))

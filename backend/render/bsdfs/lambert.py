@@ -1,22 +1,31 @@
-"""The Lambertian lobe: f = albedo / π, sampled proportionally to the cosine."""
+"""The Lambertian lobe: f = albedo / π, sampled proportionally to the cosine. Local directions: +z is the normal."""
 from __future__ import annotations
 
 import numpy as np
 
-from ..sampling import INV_PI, square_to_cosine_hemisphere
+from ..jit import njit
+from ..sampling import INV_PI, cosine_hemisphere, square_to_cosine_hemisphere
 
 
+@njit
+def pdf1(wiz):
+    return max(wiz, 0.0) * INV_PI
+
+
+@njit
+def sample1(u1, u2):
+    return cosine_hemisphere(u1, u2)
+
+
+# f · cosθi is albedo · pdf1(wiz); the array forms below are for tests.
 def eval_cos(albedo: np.ndarray, wi: np.ndarray) -> np.ndarray:
-    """f · cosθi for local directions wi (+z is the normal); zero below the surface."""
+    """f · cosθi for local directions wi; zero below the surface."""
     return albedo * pdf(wi)[:, None]
 
 
 def pdf(wi: np.ndarray) -> np.ndarray:
-    cos_theta = np.maximum(wi[:, 2], 0.0)
-    cos_theta *= INV_PI
-    return cos_theta
+    return np.maximum(wi[:, 2], 0.0) * INV_PI
 
 
-def sample(u: np.ndarray, dtype=np.float64) -> np.ndarray:
-    """Directions of precision `dtype` from uniform numbers u (N, 2)."""
-    return square_to_cosine_hemisphere(u, dtype)
+def sample(u: np.ndarray) -> np.ndarray:
+    return square_to_cosine_hemisphere(u)

@@ -7,95 +7,26 @@ normalised so that its directional albedo is exactly ρ (1 − F(cosθo)); the c
 exceeds F(cosθo), so the two lobes never reflect more than arrives, at any angle. A coat with F0 = 0 is no coat:
 with specularColor 0 and metallic 0 the surface is exactly Lambertian (Mitsuba's `diffuse`).
 
-Results come in the precision of the directions given; the GGX lobe is always evaluated in float64, because at
-its smallest alpha D's peak is a difference of nearly equal numbers.
+A material is one row of the table that `material_table` builds (DIFFUSE, COAT_F0, F0, ALPHA, P_SPECULAR); the
+scalar functions take the table and a row index and are what the kernel calls, the array forms loop over them.
 """
 from __future__ import annotations
 
 import numpy as np
 
-from ..sampling import add_rows, luminance, max3, put_rows, take_rows
+from ..jit import njit
+from ..sampling import luminance
 from . import ggx, lambert
 
-
-class MaterialTable:
-    """Lobe parameters of M materials, one column per material and one row per field, so that looking up points
-    is one gather per field; and whether any material has a coat or a specular lobe at all."""
-
-    def __init__(self, rows: np.ndarray):
-        self.rows = rows  # (11, M): diffuse (3), coat_f0 (3), f0 (3), alpha, p_specular
-        self.any_coated = bool((rows[3:6] > 0).any())
-        self.any_specular = bool((rows[10] > 0).any())
+# Columns of a material row.
+DIFFUSE, COAT_F0, F0, ALPHA, P_SPECULAR = 0, 3, 6, 9, 10
+ROW = 11
 
 
-class SurfaceLobes:
-    """The lobes of N surface points: each point's material in a table. A field is gathered from the table when
-    first asked for, so that a purely Lambertian scene never touches its specular parameters."""
-
-    def __init__(self, table: MaterialTable, material: np.ndarray):
-        self.table = table
-        self.material = material
-        self._gathered: dict[tuple[int, int], np.ndarray] = {}
-
-    def _rows(self, start: int, stop: int) -> np.ndarray:
-        rows = self._gathered.get((start, stop))
-        if rows is None:
-            rows = self._gathered[start, stop] = np.take(self.table.rows[start:stop], self.material, axis=1)
-        return rows
-
-    @property
-    def diffuse(self) -> np.ndarray:
-        """(N, 3) Lambertian albedo before the coat takes its share"""
-        return self._rows(0, 3).T
-
-    @property
-    def coat_f0(self) -> np.ndarray:
-        """(N, 3) the dielectric coat's F0, which decides that share"""
-        return self._rows(3, 6).T
-
-    @property
-    def f0(self) -> np.ndarray:
-        """(N, 3) Schlick F0 of the specular lobe"""
-        return self._rows(6, 9).T
-
-    @property
-    def alpha(self) -> np.ndarray:
-        """(N,) GGX alpha"""
-        return self._rows(9, 10)[0]
-
-    @property
-    def p_specular(self) -> np.ndarray:
-        """(N,) probability of sampling the specular lobe"""
-        return self._rows(10, 11)[0]
-
-    def select(self, index: np.ndarray) -> "SurfaceLobes":
-        """The lobes at an integer index array or a boolean mask."""
-        return SurfaceLobes(self.table, self.material[index])
-
-    def specular_points(self) -> np.ndarray | None:
-        """Indices of the points with a specular lobe; None when there are none."""
-        if not self.table.any_specular:
-            return None
-        specular = self.p_specular > 0
-        return np.flatnonzero(specular) if specular.any() else None
-
-    def diffuse_albedo(self, wo: np.ndarray, wi: np.ndarray) -> np.ndarray:
-        if not self.table.any_coated:
-            return self.diffuse
-        coated = max3(self.coat_f0) > 0
-        if not coated.any():
-            return self.diffuse
-        coated = np.flatnonzero(coated)
-        f0 = take_rows(self.coat_f0, coated)
-        through = ((1.0 - ggx.fresnel_schlick(f0, np.clip(wo[:, 2][coated], 0.0, 1.0)))
-                   * (1.0 - ggx.fresnel_schlick(f0, np.clip(wi[:, 2][coated], 0.0, 1.0))))
-        albedo = self.diffuse.copy(order="K")
-        put_rows(albedo, coated, take_rows(albedo, coated) * through / np.maximum((1.0 - f0) * (20.0 / 21.0), 1e-12))
-        return albedo
-
-
-def lobes(scene, material_ids: np.ndarray, dtype=np.float64) -> SurfaceLobes:
-    """The lobes of points of the given materials, in precision `dtype`."""
+def material_table(scene) -> np.ndarray:
+    """(M, ROW) float64: each material's Lambertian albedo before the coat takes its share, the dielectric coat's
+    F0 (which decides that share), the specular lobe's Schlick F0, its GGX alpha, and the probability of sampling
+    the specular lobe."""
     base = scene.base_color.astype(np.float64)
     metallic = scene.metallic.astype(np.float64)[:, None]
     dielectric_f0 = scene.specular_f0.astype(np.float64)
@@ -105,41 +36,117 @@ def lobes(scene, material_ids: np.ndarray, dtype=np.float64) -> SurfaceLobes:
     w_spec = luminance(f0)
     w_total = w_spec + luminance(diffuse * (1.0 - dielectric_f0))
     p_specular = np.where(w_total > 0, w_spec / np.where(w_total > 0, w_total, 1.0), 0.0)
-    rows = np.concatenate([diffuse.T, dielectric_f0.T, f0.T, alpha[None], p_specular[None]]).astype(dtype)
-    return SurfaceLobes(MaterialTable(rows), np.asarray(material_ids))
+    return np.ascontiguousarray(np.concatenate([diffuse, dielectric_f0, f0, alpha[:, None], p_specular[:, None]],
+                                               axis=1))
 
 
-def _float64(v: np.ndarray, index: np.ndarray) -> np.ndarray:
-    return take_rows(v, index).astype(np.float64, copy=False)
+@njit
+def diffuse_albedo1(table, m, woz, wiz):
+    """The Lambertian albedo left after the coat's Fresnel reflection on the way in and on the way out."""
+    r, g, b = table[m, DIFFUSE], table[m, DIFFUSE + 1], table[m, DIFFUSE + 2]
+    cr, cg, cb = table[m, COAT_F0], table[m, COAT_F0 + 1], table[m, COAT_F0 + 2]
+    if max(cr, max(cg, cb)) <= 0.0:
+        return r, g, b
+    co, ci = min(max(woz, 0.0), 1.0), min(max(wiz, 0.0), 1.0)
+    scale = 21.0 / 20.0
+    r *= (1.0 - ggx.schlick1(cr, co)) * (1.0 - ggx.schlick1(cr, ci)) / max((1.0 - cr) / scale, 1e-12)
+    g *= (1.0 - ggx.schlick1(cg, co)) * (1.0 - ggx.schlick1(cg, ci)) / max((1.0 - cg) / scale, 1e-12)
+    b *= (1.0 - ggx.schlick1(cb, co)) * (1.0 - ggx.schlick1(cb, ci)) / max((1.0 - cb) / scale, 1e-12)
+    return r, g, b
 
 
-def eval_cos(s: SurfaceLobes, wo: np.ndarray, wi: np.ndarray) -> np.ndarray:
-    value = lambert.eval_cos(s.diffuse_albedo(wo, wi), wi)
-    spec = s.specular_points()
-    if spec is not None:
-        add_rows(value, spec, ggx.eval_cos(_float64(s.f0, spec), s.alpha[spec].astype(np.float64),
-                                           _float64(wo, spec), _float64(wi, spec)))
-    return value
+@njit
+def eval1(table, m, wox, woy, woz, wix, wiy, wiz):
+    """f · cosθi of both lobes."""
+    cos_i = lambert.pdf1(wiz)
+    r, g, b = diffuse_albedo1(table, m, woz, wiz)
+    r, g, b = r * cos_i, g * cos_i, b * cos_i
+    if table[m, P_SPECULAR] > 0.0:
+        sr, sg, sb = ggx.eval1(table[m, F0], table[m, F0 + 1], table[m, F0 + 2], table[m, ALPHA],
+                               wox, woy, woz, wix, wiy, wiz)
+        r, g, b = r + sr, g + sg, b + sb
+    return r, g, b
 
 
-def pdf(s: SurfaceLobes, wo: np.ndarray, wi: np.ndarray) -> np.ndarray:
-    density = lambert.pdf(wi)
-    spec = s.specular_points()
-    if spec is not None:
-        p = s.p_specular[spec].astype(np.float64)
-        density *= 1.0 - s.p_specular
-        density[spec] += p * ggx.pdf(s.alpha[spec].astype(np.float64), _float64(wo, spec), _float64(wi, spec))
+@njit
+def pdf1(table, m, wox, woy, woz, wix, wiy, wiz):
+    """The density of `sample1`: both lobes count, for MIS and for the weight."""
+    p = table[m, P_SPECULAR]
+    density = lambert.pdf1(wiz)
+    if p > 0.0:
+        density = density * (1.0 - p) + p * ggx.pdf1(table[m, ALPHA], wox, woy, woz, wix, wiy, wiz)
     return density
 
 
-def sample(s: SurfaceLobes, wo: np.ndarray, u_lobe: np.ndarray | None, u_dir: np.ndarray) -> np.ndarray:
-    """A direction from the lobe mixture, in wo's precision; its density is `pdf` (both lobes count, for MIS and
-    the weight). `u_lobe` chooses the lobe; it may be None where no material has a specular lobe."""
-    wi = lambert.sample(u_dir, wo.dtype)
-    if not s.table.any_specular:
-        return wi
-    specular = np.flatnonzero(u_lobe < s.p_specular)
-    if len(specular):
-        put_rows(wi, specular, ggx.sample(s.alpha[specular].astype(np.float64), _float64(wo, specular),
-                                          take_rows(u_dir, specular)))
-    return wi
+@njit
+def sample1(table, m, wox, woy, woz, u_lobe, u1, u2):
+    """A direction from the lobe mixture; `u_lobe` chooses the lobe."""
+    if u_lobe < table[m, P_SPECULAR]:
+        return ggx.sample1(table[m, ALPHA], wox, woy, woz, u1, u2)
+    return lambert.sample1(u1, u2)
+
+
+class SurfaceLobes:
+    """The materials of N surface points, for the array forms: a material table and each point's row in it."""
+
+    def __init__(self, table: np.ndarray, material: np.ndarray):
+        self.table = table
+        self.material = np.ascontiguousarray(material, np.int64)
+
+    @property
+    def diffuse(self) -> np.ndarray:
+        return self.table[self.material, DIFFUSE:DIFFUSE + 3]
+
+    @property
+    def alpha(self) -> np.ndarray:
+        return self.table[self.material, ALPHA]
+
+    @property
+    def p_specular(self) -> np.ndarray:
+        return self.table[self.material, P_SPECULAR]
+
+
+def lobes(scene, material_ids: np.ndarray) -> SurfaceLobes:
+    return SurfaceLobes(material_table(scene), material_ids)
+
+
+@njit
+def _eval_all(table, material, wo, wi):
+    out = np.empty((len(wo), 3))
+    for i in range(len(wo)):
+        out[i, 0], out[i, 1], out[i, 2] = eval1(table, material[i], wo[i, 0], wo[i, 1], wo[i, 2],
+                                                wi[i, 0], wi[i, 1], wi[i, 2])
+    return out
+
+
+@njit
+def _pdf_all(table, material, wo, wi):
+    out = np.empty(len(wo))
+    for i in range(len(wo)):
+        out[i] = pdf1(table, material[i], wo[i, 0], wo[i, 1], wo[i, 2], wi[i, 0], wi[i, 1], wi[i, 2])
+    return out
+
+
+@njit
+def _sample_all(table, material, wo, u_lobe, u):
+    out = np.empty((len(wo), 3))
+    for i in range(len(wo)):
+        out[i, 0], out[i, 1], out[i, 2] = sample1(table, material[i], wo[i, 0], wo[i, 1], wo[i, 2], u_lobe[i],
+                                                  u[i, 0], u[i, 1])
+    return out
+
+
+def _f64(a: np.ndarray) -> np.ndarray:
+    return np.ascontiguousarray(a, np.float64)
+
+
+def eval_cos(s: SurfaceLobes, wo: np.ndarray, wi: np.ndarray) -> np.ndarray:
+    return _eval_all(s.table, s.material, _f64(wo), _f64(wi))
+
+
+def pdf(s: SurfaceLobes, wo: np.ndarray, wi: np.ndarray) -> np.ndarray:
+    return _pdf_all(s.table, s.material, _f64(wo), _f64(wi))
+
+
+def sample(s: SurfaceLobes, wo: np.ndarray, u_lobe: np.ndarray, u_dir: np.ndarray) -> np.ndarray:
+    return _sample_all(s.table, s.material, _f64(wo), _f64(u_lobe), _f64(u_dir))

@@ -3,19 +3,29 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..sampling import dot, square_to_disk
-from .planar import PlanarEmitter
+from ..jit import njit
+from ..sampling import disk
+from . import planar
+from .base import AREA, DISK, SIZE_A, luminance, new_row
 
 
-class DiskLight(PlanarEmitter):
-    def __init__(self, to_world: np.ndarray, radiance: np.ndarray, size: np.ndarray):
-        super().__init__(to_world, radiance)
-        self.radius = float(size[0])
-        self.area = np.pi * self.radius ** 2
+def row(to_world: np.ndarray, radiance: np.ndarray, size: np.ndarray) -> tuple[np.ndarray, float]:
+    """The light's row and its power."""
+    r = new_row(DISK, to_world, radiance)
+    r[SIZE_A] = float(size[0])
+    r[AREA] = np.pi * r[SIZE_A] ** 2
+    return r, luminance(radiance) * r[AREA] * np.pi
 
-    def _point(self, u: np.ndarray) -> np.ndarray:
-        disk = square_to_disk(u) * self.radius
-        return self.center + disk[:, 0:1] * self.axis_x + disk[:, 1:2] * self.axis_y
 
-    def _contains(self, local: np.ndarray) -> np.ndarray:
-        return dot(local, local) <= self.radius ** 2
+@njit
+def sample1(row, px, py, pz, u1, u2):
+    a, b = disk(u1, u2)
+    return planar.sample_at(row, px, py, pz, a * row[SIZE_A], b * row[SIZE_A])
+
+
+@njit
+def intersect1(row, ox, oy, oz, dx, dy, dz):
+    t, lx, ly, lz = planar.plane_hit(row, ox, oy, oz, dx, dy, dz)
+    if not (t > 0.0 and t < np.inf) or lx * lx + ly * ly + lz * lz > row[SIZE_A] ** 2:
+        return np.inf
+    return t

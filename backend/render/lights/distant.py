@@ -7,38 +7,40 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..sampling import luminance, orthonormal_basis, square_to_uniform_cone, to_world
-from .base import LightSample, frame_of
+from ..jit import njit
+from ..sampling import basis, uniform_cone
+from .base import AXIS, DELTA, DISTANT, RADIANCE, SIZE_A, luminance, new_row
 
 
-class DistantLight:
-    def __init__(self, to_world_matrix: np.ndarray, irradiance: np.ndarray, size: np.ndarray, scene_radius: float):
-        self.toward = frame_of(to_world_matrix)[3]  # the light travels along −Z, so it is seen along +Z
-        self.half_angle = float(size[0])
-        self.irradiance = np.asarray(irradiance, dtype=np.float64)
-        self.is_delta = self.half_angle <= 1e-6
-        self.cos_max = np.cos(self.half_angle)
-        self.radiance = (self.irradiance if self.is_delta
-                         else self.irradiance / (np.pi * np.sin(self.half_angle) ** 2))
-        self.power = float(luminance(self.irradiance[None])[0]) * np.pi * scene_radius ** 2
+def row(to_world: np.ndarray, irradiance: np.ndarray, size: np.ndarray, scene_radius: float):
+    """The light's row and its power."""
+    half_angle = float(size[0])
+    delta = half_angle <= 1e-6
+    radiance = np.asarray(irradiance, np.float64)
+    r = new_row(DISTANT, to_world, radiance if delta else radiance / (np.pi * np.sin(half_angle) ** 2))
+    r[AXIS:AXIS + 3] *= -1.0  # the light travels along −Z, so it is seen along +Z
+    r[SIZE_A] = np.cos(half_angle)
+    r[DELTA] = float(delta)
+    return r, luminance(irradiance) * np.pi * scene_radius ** 2
 
-    def sample(self, p: np.ndarray, u: np.ndarray) -> LightSample:
-        n = len(p)
-        if self.is_delta:
-            wi = np.broadcast_to(self.toward, (n, 3)).copy()
-            return LightSample(wi, np.full(n, np.inf), np.broadcast_to(self.radiance, (n, 3)).copy(),
-                               np.ones(n), delta=True)
-        axis = np.broadcast_to(self.toward, (n, 3))
-        s, t = orthonormal_basis(axis)
-        wi = to_world(square_to_uniform_cone(u, np.full(n, self.cos_max)), s, t, axis)
-        pdf = np.full(n, self.pdf_direction())
-        return LightSample(wi, np.full(n, np.inf), np.broadcast_to(self.radiance, (n, 3)).copy(), pdf, delta=False)
 
-    def pdf_direction(self) -> float:
-        return 1.0 / (2.0 * np.pi * (1.0 - self.cos_max))
+@njit
+def pdf_direction1(row):
+    return 1.0 / (2.0 * np.pi * (1.0 - row[SIZE_A]))
 
-    def seen(self, d: np.ndarray) -> np.ndarray:
-        """Which escaping rays look into the light's cone."""
-        if self.is_delta:
-            return np.zeros(len(d), dtype=bool)
-        return d @ self.toward >= self.cos_max
+
+@njit
+def sample1(row, px, py, pz, u1, u2):
+    ax, ay, az = row[AXIS], row[AXIS + 1], row[AXIS + 2]
+    if row[DELTA] > 0.0:
+        return ax, ay, az, np.inf, row[RADIANCE], row[RADIANCE + 1], row[RADIANCE + 2], 1.0
+    sx, sy, sz, tx, ty, tz = basis(ax, ay, az)
+    lx, ly, lz = uniform_cone(u1, u2, row[SIZE_A])
+    return (lx * sx + ly * tx + lz * ax, lx * sy + ly * ty + lz * ay, lx * sz + ly * tz + lz * az, np.inf,
+            row[RADIANCE], row[RADIANCE + 1], row[RADIANCE + 2], pdf_direction1(row))
+
+
+@njit
+def seen1(row, dx, dy, dz):
+    """Whether an escaping ray looks into the light's cone."""
+    return row[DELTA] == 0.0 and dx * row[AXIS] + dy * row[AXIS + 1] + dz * row[AXIS + 2] >= row[SIZE_A]

@@ -3,25 +3,24 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..sampling import luminance, square_to_uniform_sphere
-from .base import LightSample
+from ..jit import njit
+from ..sampling import uniform_sphere
+from .base import DOME, RADIANCE, luminance, new_row
 
 UNIFORM_SPHERE_PDF = 1.0 / (4.0 * np.pi)
 
 
-class DomeLight:
-    def __init__(self, radiance: np.ndarray, scene_radius: float):
-        self.radiance = np.asarray(radiance, dtype=np.float64)
-        self.power = float(luminance(self.radiance[None])[0]) * 4.0 * np.pi ** 2 * scene_radius ** 2
+def row(radiance: np.ndarray, scene_radius: float) -> tuple[np.ndarray, float]:
+    """The light's row and its power."""
+    return new_row(DOME, np.eye(4), radiance), luminance(radiance) * 4.0 * np.pi ** 2 * scene_radius ** 2
 
-    def sample(self, p: np.ndarray, u: np.ndarray) -> LightSample:
-        n = len(p)
-        return LightSample(square_to_uniform_sphere(u), np.full(n, np.inf),
-                           np.broadcast_to(self.radiance, (n, 3)).copy(), np.full(n, UNIFORM_SPHERE_PDF),
-                           delta=False)
 
-    def pdf_direction(self) -> float:
-        return UNIFORM_SPHERE_PDF
+@njit
+def pdf_direction1(row):
+    return UNIFORM_SPHERE_PDF
 
-    def seen(self, d: np.ndarray) -> np.ndarray:
-        return np.ones(len(d), dtype=bool)
+
+@njit
+def sample1(row, px, py, pz, u1, u2):
+    x, y, z = uniform_sphere(u1, u2)
+    return x, y, z, np.inf, row[RADIANCE], row[RADIANCE + 1], row[RADIANCE + 2], UNIFORM_SPHERE_PDF

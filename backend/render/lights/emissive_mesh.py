@@ -6,10 +6,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..sampling import DiscreteCdf, dot, luminance, square_to_triangle
-from .base import LightSample
+from ..jit import njit
+from ..sampling import luminance, sample_discrete, triangle
 
-_TINY32, _TINY64 = np.finfo(np.float32).tiny, np.finfo(np.float64).tiny
+_TINY32, _TINY64 = float(np.finfo(np.float32).tiny), float(np.finfo(np.float64).tiny)
+# Columns of `table`: the unit normal, the radiance, the area density (pmf / area) and a double-sided flag.
+NORMAL, RADIANCE, PDF_AREA, DOUBLE_SIDED = 0, 3, 6, 7
 
 
 class EmissiveMesh:
@@ -17,30 +19,26 @@ class EmissiveMesh:
         emission = scene.emission[scene.material_ids].astype(np.float64)
         self.triangle_ids = np.flatnonzero(luminance(emission) > 0)
         tri = scene.triangles[self.triangle_ids].astype(np.float64)
-        self.v0 = tri[:, 0]
-        self.e1 = tri[:, 1] - tri[:, 0]
-        self.e2 = tri[:, 2] - tri[:, 0]
-        cross = np.cross(self.e1, self.e2)
-        double_area = np.sqrt(dot(cross, cross))
-        self.area = 0.5 * double_area
-        self.normal = cross / np.where(double_area > 0, double_area, 1.0)[:, None]
-        self.radiance = emission[self.triangle_ids]
-        self.double_sided = scene.double_sided[self.triangle_ids].astype(bool)
-        sides = np.where(self.double_sided, 2.0, 1.0)
-        triangle_power = luminance(self.radiance) * self.area * np.pi * sides
+        v0, e1, e2 = tri[:, 0], tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
+        cross = np.cross(e1, e2)
+        double_area = np.linalg.norm(cross, axis=1)
+        area = 0.5 * double_area
+        normal = cross / np.where(double_area > 0, double_area, 1.0)[:, None]
+        radiance = emission[self.triangle_ids]
+        double_sided = scene.double_sided[self.triangle_ids].astype(bool)
+        triangle_power = luminance(radiance) * area * np.pi * np.where(double_sided, 2.0, 1.0)
         self.power = float(triangle_power.sum())
-        self.pmf = triangle_power / self.power if self.power > 0 else triangle_power
-        self.cdf = np.cumsum(self.pmf)
+        pmf = triangle_power / self.power if self.power > 0 else triangle_power
+        self.cdf = np.cumsum(pmf)
         if len(self.cdf):
             self.cdf[-1] = 1.0
-        self.choose = DiscreteCdf(self.cdf)
-        # Everything a sample needs about its triangle, one row per field, so that sampling costs a gather per
-        # table: v0, e1, e2 in float64 (positions), then the normal, radiance, the area density pmf / area and a
-        # double-sided flag in float32.
-        self.corners = np.ascontiguousarray(np.concatenate([self.v0.T, self.e1.T, self.e2.T]))
-        self.table = np.concatenate([self.normal.T, self.radiance.T,
-                                     (self.pmf / np.where(self.area > 0, self.area, 1.0))[None],
-                                     self.double_sided[None].astype(np.float64)]).astype(np.float32)
+        else:
+            self.cdf = np.ones(1)  # never sampled: the light set gives an empty mesh no probability
+        # Everything a sample needs about its triangle, one row each: v0, e1, e2 (positions), then `table`'s row.
+        self.corners = np.ascontiguousarray(np.concatenate([v0, e1, e2], axis=1)).reshape(-1, 9)
+        self.table = np.ascontiguousarray(np.concatenate(
+            [normal, radiance, (pmf / np.where(area > 0, area, 1.0))[:, None], double_sided[:, None]], axis=1))
+        self.table = self.table.reshape(-1, 8)
         # From a scene triangle to its slot here (−1 for triangles that do not emit).
         self.slot_of = np.full(len(scene.triangles), -1, dtype=np.int64)
         self.slot_of[self.triangle_ids] = np.arange(len(self.triangle_ids))
@@ -48,43 +46,82 @@ class EmissiveMesh:
     def __len__(self) -> int:
         return len(self.triangle_ids)
 
-    def sample(self, p: np.ndarray, u_select: np.ndarray, u: np.ndarray) -> LightSample:
-        """Points chosen by power and uniformly by area; directions and radiance come in float32."""
-        slot = self.choose.sample(u_select)
-        corners, row = np.take(self.corners, slot, axis=1), np.take(self.table, slot, axis=1)
-        bary = square_to_triangle(u)
-        to_light = bary[:, 0] * corners[3:6]  # (3, N), float64: a difference of positions
-        to_light += bary[:, 1] * corners[6:9]
-        to_light += corners[0:3]
-        to_light -= p.T
-        dist2 = to_light[0] * to_light[0]
-        dist2 += to_light[1] * to_light[1]
-        dist2 += to_light[2] * to_light[2]
-        dist = np.sqrt(dist2)
-        lit = dist > 0
-        # Plain divisions rather than np.where or masked ones, which cost several times more: 0 / tiny is 0.
-        wi = np.divide(to_light, np.maximum(dist, _TINY64), out=np.empty(to_light.shape, np.float32)).T
-        cos_light = -dot(wi, row[0:3].T)
-        lit &= ((cos_light > 0) | (row[7] > 0)) & (cos_light != 0)
-        pdf = row[6] * dist2
-        pdf /= np.maximum(np.abs(cos_light), _TINY32)
-        pdf *= lit
-        row[3:6] *= lit
-        return LightSample(wi, dist, row[3:6].T, pdf, delta=False)
+    # The array forms, for tests.
+    def sample(self, p: np.ndarray, u_select: np.ndarray, u: np.ndarray):
+        from .base import LightSample
 
-    def emitted(self, triangle: np.ndarray, d: np.ndarray) -> np.ndarray:
-        """Radiance leaving hit triangles towards the ray origin (zero for non-emitters and unlit back faces)."""
-        if not len(self):
-            return np.zeros((len(d), 3), np.float32)
-        slot = np.take(self.slot_of, triangle)
-        emits = slot >= 0
-        row = np.take(self.table, np.maximum(slot, 0), axis=1)
-        visible = emits & ((dot(d, row[0:3].T) < 0) | (row[7] > 0))
-        return (row[3:6] * visible).T
+        out = _sample_all(self.corners, self.table, self.cdf, np.ascontiguousarray(p, np.float64),
+                          np.ascontiguousarray(u_select, np.float64), np.ascontiguousarray(u, np.float64))
+        return LightSample(out[:, 0:3], out[:, 3], out[:, 4:7], out[:, 7])
 
-    def pdf_hit(self, triangle: np.ndarray, d: np.ndarray, t: np.ndarray) -> np.ndarray:
-        """Solid-angle density with which `sample` would have chosen these hits (before the light choice)."""
-        row = np.take(self.table, np.maximum(np.take(self.slot_of, triangle), 0), axis=1)
-        cos_light = np.abs(dot(d, row[0:3].T))
-        t = np.asarray(t, np.float64)
-        return row[6] * t * t / np.maximum(cos_light, 1e-30)
+    def emitted(self, triangle_ids: np.ndarray, d: np.ndarray) -> np.ndarray:
+        return _emitted_all(self.table, self.slot_of, np.asarray(triangle_ids, np.int64),
+                            np.ascontiguousarray(d, np.float64))
+
+    def pdf_hit(self, triangle_ids: np.ndarray, d: np.ndarray, t: np.ndarray) -> np.ndarray:
+        return _pdf_hit_all(self.table, self.slot_of, np.asarray(triangle_ids, np.int64),
+                            np.ascontiguousarray(d, np.float64), np.asarray(t, np.float64))
+
+
+@njit
+def sample1(corners, table, cdf, px, py, pz, u_select, u1, u2):
+    """A point chosen by power and uniformly by area: direction, distance, radiance and solid-angle density."""
+    s = sample_discrete(cdf, u_select)
+    b1, b2 = triangle(u1, u2)
+    lx = corners[s, 0] + b1 * corners[s, 3] + b2 * corners[s, 6] - px
+    ly = corners[s, 1] + b1 * corners[s, 4] + b2 * corners[s, 7] - py
+    lz = corners[s, 2] + b1 * corners[s, 5] + b2 * corners[s, 8] - pz
+    dist2 = lx * lx + ly * ly + lz * lz
+    dist = np.sqrt(dist2)
+    inv = 1.0 / max(dist, _TINY64)
+    lx, ly, lz = lx * inv, ly * inv, lz * inv
+    cos_light = -(lx * table[s, NORMAL] + ly * table[s, NORMAL + 1] + lz * table[s, NORMAL + 2])
+    if dist <= 0.0 or cos_light == 0.0 or (cos_light < 0.0 and table[s, DOUBLE_SIDED] == 0.0):
+        return lx, ly, lz, dist, 0.0, 0.0, 0.0, 0.0
+    return (lx, ly, lz, dist, table[s, RADIANCE], table[s, RADIANCE + 1], table[s, RADIANCE + 2],
+            table[s, PDF_AREA] * dist2 / max(abs(cos_light), _TINY32))
+
+
+@njit
+def emitted1(table, slot_of, triangle_id, dx, dy, dz):
+    """Radiance leaving a hit triangle towards the ray's origin (zero for non-emitters and unlit back faces)."""
+    s = slot_of[triangle_id]
+    if s < 0:
+        return 0.0, 0.0, 0.0
+    if dx * table[s, NORMAL] + dy * table[s, NORMAL + 1] + dz * table[s, NORMAL + 2] >= 0.0 \
+            and table[s, DOUBLE_SIDED] == 0.0:
+        return 0.0, 0.0, 0.0
+    return table[s, RADIANCE], table[s, RADIANCE + 1], table[s, RADIANCE + 2]
+
+
+@njit
+def pdf_hit1(table, slot_of, triangle_id, dx, dy, dz, t):
+    """Solid-angle density with which `sample1` would have chosen this hit (before the light choice)."""
+    s = max(slot_of[triangle_id], 0)
+    cos_light = abs(dx * table[s, NORMAL] + dy * table[s, NORMAL + 1] + dz * table[s, NORMAL + 2])
+    return table[s, PDF_AREA] * t * t / max(cos_light, 1e-30)
+
+
+@njit
+def _sample_all(corners, table, cdf, p, u_select, u):
+    out = np.empty((len(p), 8))
+    for i in range(len(p)):
+        (out[i, 0], out[i, 1], out[i, 2], out[i, 3], out[i, 4], out[i, 5], out[i, 6],
+         out[i, 7]) = sample1(corners, table, cdf, p[i, 0], p[i, 1], p[i, 2], u_select[i], u[i, 0], u[i, 1])
+    return out
+
+
+@njit
+def _emitted_all(table, slot_of, triangle_ids, d):
+    out = np.empty((len(d), 3))
+    for i in range(len(d)):
+        out[i, 0], out[i, 1], out[i, 2] = emitted1(table, slot_of, triangle_ids[i], d[i, 0], d[i, 1], d[i, 2])
+    return out
+
+
+@njit
+def _pdf_hit_all(table, slot_of, triangle_ids, d, t):
+    out = np.empty(len(d))
+    for i in range(len(d)):
+        out[i] = pdf_hit1(table, slot_of, triangle_ids[i], d[i, 0], d[i, 1], d[i, 2], t[i])
+    return out

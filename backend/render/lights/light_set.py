@@ -1,88 +1,225 @@
-"""All the lights of a scene behind one interface: choose one by power, sample it, and price what BSDF rays hit."""
+"""All the lights of a scene behind one interface: choose one by power, sample it, and price what BSDF rays hit.
+
+The lights are the rows of one table (see `base`), in the order area lights (rect, disk, sphere: hit by rays that
+pass through them), lights at infinity (distant, dome: seen by rays that leave the scene), point lights, and last
+the emissive triangles as one entry. The kernel calls the scalar functions here; `Light` gives one row the array
+forms that tests use.
+"""
 from __future__ import annotations
 
 import numpy as np
 
-from ..sampling import DiscreteCdf, put_rows, take_rows
-from ...scene.scene_data import DISK, DISTANT, DOME, RECT, SPHERE, SceneData
-from .base import LightSample
-from .disk import DiskLight
-from .distant import DistantLight
-from .dome import DomeLight
-from .emissive_mesh import EmissiveMesh
-from .rect import RectLight
-from .sphere import SphereLight
+from ...scene.scene_data import SceneData
+from ..jit import njit
+from ..sampling import sample_discrete
+from . import disk, distant, dome, emissive_mesh, planar, rect, sphere
+from .base import CDF_BELOW, DELTA, DISK, DISTANT, DOME, KIND, MESH, PMF, RADIANCE, RECT, ROW, SPHERE, LightSample
+
+
+def light_row(kind: int, to_world: np.ndarray, radiance: np.ndarray, size: np.ndarray, cone=(-1.0, 0.0),
+              scene_radius: float = 1.0) -> tuple[np.ndarray, float]:
+    """The row of one UsdLux light and its power."""
+    radiance = np.asarray(radiance, np.float64)
+    if kind == RECT:
+        return rect.row(to_world, radiance, size)
+    if kind == DISK:
+        return disk.row(to_world, radiance, size)
+    if kind == SPHERE:
+        return sphere.row(to_world, radiance, size, cone)
+    if kind == DISTANT:
+        return distant.row(to_world, radiance, size, scene_radius)
+    if kind == DOME:
+        return dome.row(radiance, scene_radius)
+    raise ValueError(f"unknown light kind {kind}")
+
+
+class Light:
+    """One light's row, with the array forms of its functions."""
+
+    def __init__(self, row: np.ndarray, power: float = 0.0):
+        self.row = row
+        self.power = power
+
+    @classmethod
+    def of(cls, kind: int, to_world, radiance, size, cone=(-1.0, 0.0), scene_radius: float = 1.0) -> "Light":
+        return cls(*light_row(kind, to_world, radiance, size, cone, scene_radius))
+
+    @property
+    def is_delta(self) -> bool:
+        return bool(self.row[DELTA])
+
+    def sample(self, p: np.ndarray, u: np.ndarray) -> LightSample:
+        out = _sample_all(self.row, np.ascontiguousarray(p, np.float64), np.ascontiguousarray(u, np.float64))
+        return LightSample(out[:, 0:3], out[:, 3], out[:, 4:7], out[:, 7])
+
+    def intersect(self, o: np.ndarray, d: np.ndarray) -> np.ndarray:
+        return _intersect_all(self.row, np.ascontiguousarray(o, np.float64), np.ascontiguousarray(d, np.float64))
+
+    def pdf_hit(self, o: np.ndarray, d: np.ndarray, t: np.ndarray) -> np.ndarray:
+        return _pdf_hit_all(self.row, np.ascontiguousarray(o, np.float64), np.ascontiguousarray(d, np.float64),
+                            np.asarray(t, np.float64))
+
+    def seen(self, d: np.ndarray) -> np.ndarray:
+        return _seen_all(self.row, np.ascontiguousarray(d, np.float64))
+
+    def pdf_direction(self) -> float:
+        return pdf_direction1(self.row)
 
 
 class LightSet:
     def __init__(self, scene: SceneData, scene_radius: float):
-        self.area_lights = []  # rect, disk, sphere: finite, hit by rays that pass through them
-        self.infinite_lights = []  # distant, dome: hit by rays that leave the scene
-        self.point_lights = []
+        area, infinite, point = [], [], []
         cones = scene.light_cone if scene.light_cone is not None else np.tile([-1.0, 0.0], (len(scene.light_kind), 1))
         for kind, to_world, radiance, size, cone in zip(scene.light_kind, scene.light_to_world, scene.light_radiance,
                                                         scene.light_size, cones):
-            if kind == RECT:
-                self.area_lights.append(RectLight(to_world, radiance, size))
-            elif kind == DISK:
-                self.area_lights.append(DiskLight(to_world, radiance, size))
-            elif kind == SPHERE:
-                light = SphereLight(to_world, radiance, size, cone)
-                (self.point_lights if light.is_point else self.area_lights).append(light)
-            elif kind == DISTANT:
-                self.infinite_lights.append(DistantLight(to_world, radiance, size, scene_radius))
-            elif kind == DOME:
-                self.infinite_lights.append(DomeLight(radiance, scene_radius))
-        self.mesh = EmissiveMesh(scene)
-        self.entries = self.area_lights + self.infinite_lights + self.point_lights
+            light = Light.of(int(kind), to_world, radiance, size, cone, scene_radius)
+            if kind in (DISTANT, DOME):
+                infinite.append(light)
+            elif light.is_delta:
+                point.append(light)
+            else:
+                area.append(light)
+        self.area_lights, self.infinite_lights, self.point_lights = area, infinite, point
+        self.mesh = emissive_mesh.EmissiveMesh(scene)
+        entries = area + infinite + point
         if len(self.mesh):
-            self.entries.append(self.mesh)
-        power = np.array([e.power for e in self.entries], dtype=np.float64)
+            mesh_row = np.zeros(ROW)
+            mesh_row[KIND] = MESH
+            entries.append(Light(mesh_row, self.mesh.power))
+        power = np.array([e.power for e in entries], dtype=np.float64)
         total = power.sum()
-        self.pmf = power / total if total > 0 else power
-        self.cdf = np.cumsum(self.pmf)
-        if len(self.cdf):
+        pmf = power / total if total > 0 else power
+        self.cdf = np.cumsum(pmf) if len(pmf) else np.ones(1)
+        if len(pmf):
             self.cdf[-1] = 1.0
-        self.choose = DiscreteCdf(self.cdf)
-        self.pmf_of = {id(e): p for e, p in zip(self.entries, self.pmf)}
+        self.table = np.zeros((max(len(entries), 1), ROW))
+        for index, (entry, p) in enumerate(zip(entries, pmf)):
+            entry.row[PMF], entry.row[CDF_BELOW] = p, self.cdf[index] - p
+            self.table[index] = entry.row
+            entry.row = self.table[index]  # the handles read their row in the table, probability included
+        self.count = len(entries)
+        self.area_count, self.infinite_count = len(area), len(infinite)
+        self.mesh_pmf = float(pmf[-1]) if len(self.mesh) else 0.0
+        self.pmf_of = {id(e): p for e, p in zip(entries[:len(area) + len(infinite)], pmf)}
+        self.pmf_of[id(self.mesh)] = self.mesh_pmf
 
     def __bool__(self) -> bool:
-        return bool(self.entries) and bool(self.cdf[-1] > 0)
+        return self.count > 0 and bool(self.cdf[-1] > 0)
 
     def sample(self, p: np.ndarray, u_select: np.ndarray, u: np.ndarray) -> tuple[LightSample, np.ndarray]:
-        """One light sample per point; the density includes the light choice. Returns also a delta mask."""
-        n = len(p)
-        if len(self.entries) == 1:
-            return self._sample_entry(0, p, u_select, u)
-        choice = self.choose.sample(u_select)
-        wi = np.zeros((n, 3), order="F")
-        distance = np.zeros(n)
-        radiance = np.zeros((n, 3), order="F")
-        pdf = np.zeros(n)
-        delta = np.zeros(n, dtype=bool)
-        for index in np.unique(choice):
-            points = np.flatnonzero(choice == index)
-            s, is_delta = self._sample_entry(index, take_rows(p, points), u_select[points], take_rows(u, points))
-            put_rows(wi, points, s.wi)
-            put_rows(radiance, points, s.radiance)
-            distance[points], pdf[points], delta[points] = s.distance, s.pdf, is_delta
-        return LightSample(wi, distance, radiance, pdf, delta=False), delta
+        """One light sample per point (the density includes the light choice), and a delta mask: the array form."""
+        out = _set_sample_all(self.table, self.count, self.cdf, self.mesh.corners, self.mesh.table, self.mesh.cdf,
+                              np.ascontiguousarray(p, np.float64), np.ascontiguousarray(u_select, np.float64),
+                              np.ascontiguousarray(u, np.float64))
+        return LightSample(out[:, 0:3], out[:, 3], out[:, 4:7], out[:, 7]), out[:, 8] > 0
 
-    def _sample_entry(self, index: int, p: np.ndarray, u_select: np.ndarray, u: np.ndarray):
-        entry = self.entries[index]
-        if entry is self.mesh:
-            # Reuse the choice's number, rescaled to [0, 1), to pick the triangle (as it is, for the only light).
-            u_rest = u_select
-            if self.pmf[index] < 1.0:
-                lower = self.cdf[index] - self.pmf[index]
-                u_rest = np.clip((u_select - lower) / self.pmf[index], 0.0, np.nextafter(1.0, 0.0))
-            s = entry.sample(p, u_rest, u)
-        else:
-            s = entry.sample(p, u)
-        s.pdf = s.pdf * self.pmf[index]
-        return s, np.full(len(p), s.delta)
 
-    def pdf_mesh_hit(self, triangle: np.ndarray, d: np.ndarray, t: np.ndarray) -> np.ndarray:
-        if not len(self.mesh):
-            return np.zeros(len(d))
-        return self.pmf_of[id(self.mesh)] * self.mesh.pdf_hit(triangle, d, t)
+@njit
+def sample1(row, px, py, pz, u1, u2):
+    """A sample of one analytic light: direction, distance, radiance and its own solid-angle density."""
+    kind = row[KIND]
+    if kind == RECT:
+        return rect.sample1(row, px, py, pz, u1, u2)
+    if kind == DISK:
+        return disk.sample1(row, px, py, pz, u1, u2)
+    if kind == SPHERE:
+        return sphere.sample1(row, px, py, pz, u1, u2)
+    if kind == DISTANT:
+        return distant.sample1(row, px, py, pz, u1, u2)
+    return dome.sample1(row, px, py, pz, u1, u2)
+
+
+@njit
+def intersect1(row, ox, oy, oz, dx, dy, dz):
+    """Distance along a unit ray to an area light's emitting surface; inf where missed."""
+    kind = row[KIND]
+    if kind == RECT:
+        return rect.intersect1(row, ox, oy, oz, dx, dy, dz)
+    if kind == DISK:
+        return disk.intersect1(row, ox, oy, oz, dx, dy, dz)
+    return sphere.intersect1(row, ox, oy, oz, dx, dy, dz)
+
+
+@njit
+def emitted1(row, ox, oy, oz):
+    """Radiance from an area light towards the origin of a ray that hits it."""
+    if row[KIND] == SPHERE:
+        return sphere.emitted1(row, ox, oy, oz)
+    return row[RADIANCE], row[RADIANCE + 1], row[RADIANCE + 2]
+
+
+@njit
+def pdf_hit1(row, ox, oy, oz, dx, dy, dz, t):
+    """The solid-angle density with which `sample1` would have chosen where a ray from o hits the light."""
+    if row[KIND] == SPHERE:
+        return sphere.pdf_hit1(row, ox, oy, oz)
+    return planar.pdf_hit(row, dx, dy, dz, t)
+
+
+@njit
+def seen1(row, dx, dy, dz):
+    """Whether a ray that leaves the scene in direction d sees this light at infinity."""
+    if row[KIND] == DISTANT:
+        return distant.seen1(row, dx, dy, dz)
+    return True
+
+
+@njit
+def pdf_direction1(row):
+    if row[KIND] == DISTANT:
+        return distant.pdf_direction1(row)
+    return dome.pdf_direction1(row)
+
+
+@njit
+def set_sample1(table, count, cdf, corners, mesh_table, mesh_cdf, px, py, pz, u_select, u1, u2):
+    """A light chosen by power and sampled: direction, distance, radiance, density (choice included), delta."""
+    index = 0 if count == 1 else sample_discrete(cdf, u_select)
+    row = table[index]
+    p = row[PMF]
+    if row[KIND] == MESH:
+        # The choice's number, rescaled to [0, 1), picks the triangle.
+        u_rest = u_select
+        if p < 1.0:
+            u_rest = min(max((u_select - row[CDF_BELOW]) / p, 0.0), 1.0 - 2.0 ** -53)
+        wx, wy, wz, dist, r, g, b, pdf = emissive_mesh.sample1(corners, mesh_table, mesh_cdf, px, py, pz, u_rest,
+                                                               u1, u2)
+        return wx, wy, wz, dist, r, g, b, pdf * p, False
+    wx, wy, wz, dist, r, g, b, pdf = sample1(row, px, py, pz, u1, u2)
+    return wx, wy, wz, dist, r, g, b, pdf * p, row[DELTA] > 0.0
+
+
+@njit
+def _sample_all(row, p, u):
+    out = np.empty((len(p), 8))
+    for i in range(len(p)):
+        (out[i, 0], out[i, 1], out[i, 2], out[i, 3], out[i, 4], out[i, 5], out[i, 6],
+         out[i, 7]) = sample1(row, p[i, 0], p[i, 1], p[i, 2], u[i, 0], u[i, 1])
+    return out
+
+
+@njit
+def _set_sample_all(table, count, cdf, corners, mesh_table, mesh_cdf, p, u_select, u):
+    out = np.empty((len(p), 9))
+    for i in range(len(p)):
+        (out[i, 0], out[i, 1], out[i, 2], out[i, 3], out[i, 4], out[i, 5], out[i, 6], out[i, 7],
+         delta) = set_sample1(table, count, cdf, corners, mesh_table, mesh_cdf, p[i, 0], p[i, 1], p[i, 2],
+                              u_select[i], u[i, 0], u[i, 1])
+        out[i, 8] = 1.0 if delta else 0.0
+    return out
+
+
+@njit
+def _intersect_all(row, o, d):
+    return np.array([intersect1(row, o[i, 0], o[i, 1], o[i, 2], d[i, 0], d[i, 1], d[i, 2]) for i in range(len(o))])
+
+
+@njit
+def _pdf_hit_all(row, o, d, t):
+    return np.array([pdf_hit1(row, o[i, 0], o[i, 1], o[i, 2], d[i, 0], d[i, 1], d[i, 2], t[i])
+                     for i in range(len(o))])
+
+
+@njit
+def _seen_all(row, d):
+    return np.array([seen1(row, d[i, 0], d[i, 1], d[i, 2]) for i in range(len(d))])

@@ -1,48 +1,43 @@
-"""What a one-sided planar emitter (rect, disk) does once its shape says where its points are."""
+"""What a one-sided planar emitter (rect, disk) does once its shape says where its points are: emits its radiance
+along AXIS, sampled uniformly by area."""
 from __future__ import annotations
 
 import numpy as np
 
-from ..sampling import dot, luminance
-from .base import LightSample, frame_of
+from ..jit import njit
+from .base import AREA, AXIS, AXIS_X, AXIS_Y, CENTER, RADIANCE
 
 
-class PlanarEmitter:
-    """Emits `radiance` along its local −Z; subclasses give `area`, `_point(u)` (uniform by area) and
-    `_contains(local)` for points relative to the centre in the light's plane."""
+@njit
+def sample_at(row, px, py, pz, a, b):
+    """The sample from p towards the light's point at (a, b) along its axes from the centre: direction, distance,
+    radiance and solid-angle density."""
+    lx = row[CENTER] + a * row[AXIS_X] + b * row[AXIS_Y] - px
+    ly = row[CENTER + 1] + a * row[AXIS_X + 1] + b * row[AXIS_Y + 1] - py
+    lz = row[CENTER + 2] + a * row[AXIS_X + 2] + b * row[AXIS_Y + 2] - pz
+    dist2 = lx * lx + ly * ly + lz * lz
+    dist = np.sqrt(dist2)
+    if dist > 0.0:
+        lx, ly, lz = lx / dist, ly / dist, lz / dist
+    cos_light = -(lx * row[AXIS] + ly * row[AXIS + 1] + lz * row[AXIS + 2])
+    if cos_light <= 0.0 or dist <= 0.0:
+        return lx, ly, lz, dist, 0.0, 0.0, 0.0, 0.0
+    return (lx, ly, lz, dist, row[RADIANCE], row[RADIANCE + 1], row[RADIANCE + 2],
+            dist2 / (row[AREA] * cos_light))
 
-    area: float
 
-    def __init__(self, to_world: np.ndarray, radiance: np.ndarray):
-        self.center, self.axis_x, self.axis_y, z = frame_of(to_world)
-        self.normal = -z
-        self.radiance = np.asarray(radiance, dtype=np.float64)
+@njit
+def plane_hit(row, ox, oy, oz, dx, dy, dz):
+    """Distance to the emitting face's plane along a ray seen from the front, and the point relative to the
+    centre; t = inf from behind."""
+    facing = dx * row[AXIS] + dy * row[AXIS + 1] + dz * row[AXIS + 2]
+    if facing >= 0.0:
+        return np.inf, 0.0, 0.0, 0.0
+    t = ((row[CENTER] - ox) * row[AXIS] + (row[CENTER + 1] - oy) * row[AXIS + 1]
+         + (row[CENTER + 2] - oz) * row[AXIS + 2]) / facing
+    return t, ox + t * dx - row[CENTER], oy + t * dy - row[CENTER + 1], oz + t * dz - row[CENTER + 2]
 
-    @property
-    def power(self) -> float:
-        return float(luminance(self.radiance[None])[0]) * self.area * np.pi
 
-    def sample(self, p: np.ndarray, u: np.ndarray) -> LightSample:
-        to_light = self._point(u) - p
-        dist2 = dot(to_light, to_light)
-        dist = np.sqrt(dist2)
-        wi = to_light / np.where(dist > 0, dist, 1.0)[:, None]
-        cos_light = -(wi @ self.normal)
-        lit = (cos_light > 0) & (dist > 0)
-        pdf = np.where(lit, dist2 / (self.area * np.where(lit, cos_light, 1.0)), 0.0)
-        return LightSample(wi, dist, np.where(lit[:, None], self.radiance, 0.0), pdf, delta=False)
-
-    def intersect(self, o: np.ndarray, d: np.ndarray) -> np.ndarray:
-        """Distance to the emitting face along unit rays, inf where missed or seen from behind."""
-        facing = d @ self.normal
-        front = facing < 0
-        t = np.where(front, ((self.center - o) @ self.normal) / np.where(front, facing, -1.0), np.inf)
-        local = o + np.where(np.isfinite(t), t, 0.0)[:, None] * d - self.center
-        return np.where(front & self._contains(local) & (t > 0), t, np.inf)
-
-    def emitted(self, o: np.ndarray) -> np.ndarray:
-        """Radiance towards ray origins o whose rays hit the emitting face."""
-        return np.broadcast_to(self.radiance, (len(o), 3))
-
-    def pdf_hit(self, o: np.ndarray, d: np.ndarray, t: np.ndarray) -> np.ndarray:
-        return t * t / (self.area * np.maximum(np.abs(d @ self.normal), 1e-300))
+@njit
+def pdf_hit(row, dx, dy, dz, t):
+    return t * t / (row[AREA] * max(abs(dx * row[AXIS] + dy * row[AXIS + 1] + dz * row[AXIS + 2]), 1e-300))

@@ -3,18 +3,32 @@ from __future__ import annotations
 
 import numpy as np
 
-from .planar import PlanarEmitter
+from ..jit import njit
+from . import planar
+from .base import AREA, AXIS_X, AXIS_Y, RECT, SIZE_A, SIZE_B, luminance, new_row
 
 
-class RectLight(PlanarEmitter):
-    def __init__(self, to_world: np.ndarray, radiance: np.ndarray, size: np.ndarray):
-        super().__init__(to_world, radiance)
-        self.half_w, self.half_h = 0.5 * float(size[0]), 0.5 * float(size[1])
-        self.area = 4.0 * self.half_w * self.half_h
+def row(to_world: np.ndarray, radiance: np.ndarray, size: np.ndarray) -> tuple[np.ndarray, float]:
+    """The light's row and its power."""
+    r = new_row(RECT, to_world, radiance)
+    r[SIZE_A], r[SIZE_B] = 0.5 * float(size[0]), 0.5 * float(size[1])
+    r[AREA] = 4.0 * r[SIZE_A] * r[SIZE_B]
+    return r, luminance(radiance) * r[AREA] * np.pi
 
-    def _point(self, u: np.ndarray) -> np.ndarray:
-        return (self.center + ((2.0 * u[:, 0] - 1.0) * self.half_w)[:, None] * self.axis_x
-                + ((2.0 * u[:, 1] - 1.0) * self.half_h)[:, None] * self.axis_y)
 
-    def _contains(self, local: np.ndarray) -> np.ndarray:
-        return (np.abs(local @ self.axis_x) <= self.half_w) & (np.abs(local @ self.axis_y) <= self.half_h)
+@njit
+def sample1(row, px, py, pz, u1, u2):
+    return planar.sample_at(row, px, py, pz, (2.0 * u1 - 1.0) * row[SIZE_A], (2.0 * u2 - 1.0) * row[SIZE_B])
+
+
+@njit
+def intersect1(row, ox, oy, oz, dx, dy, dz):
+    """Distance to the emitting face along a unit ray; inf where missed or seen from behind."""
+    t, lx, ly, lz = planar.plane_hit(row, ox, oy, oz, dx, dy, dz)
+    if not (t > 0.0 and t < np.inf):
+        return np.inf
+    if abs(lx * row[AXIS_X] + ly * row[AXIS_X + 1] + lz * row[AXIS_X + 2]) > row[SIZE_A]:
+        return np.inf
+    if abs(lx * row[AXIS_Y] + ly * row[AXIS_Y + 1] + lz * row[AXIS_Y + 2]) > row[SIZE_B]:
+        return np.inf
+    return t
