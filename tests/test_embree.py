@@ -162,9 +162,10 @@ def test_empty_scene_misses_everything(cornell_rays):
 
 def test_scratch_is_aligned_and_holds_a_ray_hit():
     for _ in range(8):
-        scratch = embree.ray_scratch()
-        assert scratch.dtype == np.float32 and scratch.flags.c_contiguous
-        assert scratch.ctypes.data % 16 == 0 and scratch.nbytes >= 96
+        floats, words = embree.ray_scratch()
+        assert floats.dtype == np.float32 and words.dtype == np.uint32 and floats.flags.c_contiguous
+        assert floats.ctypes.data == words.ctypes.data  # two views of one buffer
+        assert floats.ctypes.data % 16 == 0 and floats.nbytes >= 96
 
 
 def test_library_search_names_the_folders_and_patterns(tmp_path):

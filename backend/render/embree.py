@@ -191,39 +191,43 @@ def _attach_triangles(device: int, scene: int, triangles: np.ndarray) -> None:
     _embree.rtcReleaseGeometry(geometry)  # the scene holds it now
 
 
-def ray_scratch() -> np.ndarray:
-    """Room for one RTCRayHit, aligned as Embree requires; one per thread, reused by every query of that thread."""
+def ray_scratch() -> tuple[np.ndarray, np.ndarray]:
+    """Room for one RTCRayHit, aligned as Embree requires, seen as float32 and as uint32 words; one per thread,
+    reused by every query of that thread. Both views are made here, once: a view made per query would cost each
+    query a reference count's atomic increment and decrement."""
     spare = RAY_ALIGNMENT // 4
     buffer = np.zeros(RAY_HIT_WORDS + spare, dtype=np.float32)
     start = (-buffer.ctypes.data % RAY_ALIGNMENT) // 4
-    return buffer[start:start + RAY_HIT_WORDS]
+    floats = buffer[start:start + RAY_HIT_WORDS]
+    return floats, floats.view(np.uint32)
 
 
-@njit
+@njit(inline="always")
 def _write_ray(scratch, ox, oy, oz, dx, dy, dz, tnear, tfar):
-    scratch[ORG_X], scratch[ORG_Y], scratch[ORG_Z], scratch[TNEAR] = ox, oy, oz, tnear
-    scratch[DIR_X], scratch[DIR_Y], scratch[DIR_Z], scratch[TIME] = dx, dy, dz, 0.0
-    scratch[TFAR] = tfar
-    words = scratch.view(np.uint32)
+    floats, words = scratch
+    floats[ORG_X], floats[ORG_Y], floats[ORG_Z], floats[TNEAR] = ox, oy, oz, tnear
+    floats[DIR_X], floats[DIR_Y], floats[DIR_Z], floats[TIME] = dx, dy, dz, 0.0
+    floats[TFAR] = tfar
     words[MASK], words[RAY_ID], words[RAY_FLAGS] = RTC_INVALID_GEOMETRY_ID, 0, 0  # the mask: every geometry
     # rtcIntersect1 reads these to tell whether it found a hit, and which instance it was in.
     words[HIT_GEOM_ID] = words[HIT_INST_ID] = words[HIT_INST_PRIM_ID] = RTC_INVALID_GEOMETRY_ID
-    return words
 
 
-@njit
+@njit(inline="always")
 def intersect(scene_handle, scratch, ox, oy, oz, dx, dy, dz, tnear, tfar):
     """(t, triangle index, u, v) of the nearest hit in [tnear, tfar]; (inf, -1, 0, 0) on a miss."""
-    words = _write_ray(scratch, ox, oy, oz, dx, dy, dz, tnear, tfar)
-    rtc_intersect1(scene_handle, scratch.ctypes.data, 0)
+    floats, words = scratch
+    _write_ray(scratch, ox, oy, oz, dx, dy, dz, tnear, tfar)
+    rtc_intersect1(scene_handle, floats.ctypes.data, 0)
     if words[HIT_GEOM_ID] == RTC_INVALID_GEOMETRY_ID:
         return np.float32(np.inf), np.int64(-1), np.float32(0.0), np.float32(0.0)
-    return scratch[TFAR], np.int64(words[HIT_PRIM_ID]), scratch[HIT_U], scratch[HIT_V]
+    return floats[TFAR], np.int64(words[HIT_PRIM_ID]), floats[HIT_U], floats[HIT_V]
 
 
-@njit
+@njit(inline="always")
 def occluded(scene_handle, scratch, ox, oy, oz, dx, dy, dz, tnear, tfar):
     """Whether anything lies on the ray between tnear and tfar."""
+    floats, _ = scratch
     _write_ray(scratch, ox, oy, oz, dx, dy, dz, tnear, tfar)
-    rtc_occluded1(scene_handle, scratch.ctypes.data, 0)
-    return scratch[TFAR] == -np.inf  # how Embree 4 marks an occluded ray
+    rtc_occluded1(scene_handle, floats.ctypes.data, 0)
+    return floats[TFAR] == -np.inf  # how Embree 4 marks an occluded ray

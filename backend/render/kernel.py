@@ -45,7 +45,7 @@ def draw2(sampler, key0, key1, dim):
     return rng.independent(key0, key1, dim), rng.independent(key0, key1, dim + 1)
 
 
-@njit
+@njit(inline="always")
 def emission_weight(strategy, bsdf_pdf, light_pdf):
     """The weight of an emitter that a ray hit; camera rays (bsdf_pdf 0) see emitters at full weight."""
     if strategy == BSDF_ONLY:
@@ -98,21 +98,20 @@ def trace_unit(scene, scratch, corners, face_normals, vertex_normals, smooth, ma
                     rays += 1
                     # ---- emission: lights this segment reaches ----
                     for j in range(area_count):
-                        row = lights[j]
-                        t_light = light_set.intersect1(row, ox, oy, oz, dx, dy, dz)
+                        t_light = light_set.intersect1(lights, j, ox, oy, oz, dx, dy, dz)
                         if t_light < t:
-                            er, eg, eb = light_set.emitted1(row, ox, oy, oz)
-                            w = emission_weight(strategy, bsdf_pdf,
-                                                row[PMF] * light_set.pdf_hit1(row, ox, oy, oz, dx, dy, dz, t_light))
+                            er, eg, eb = light_set.emitted1(lights, j, ox, oy, oz)
+                            w = emission_weight(strategy, bsdf_pdf, lights[j, PMF] * light_set.pdf_hit1(
+                                lights, j, ox, oy, oz, dx, dy, dz, t_light))
                             lr, lg, lb = lr + br * er * w, lg + bg * eg * w, lb + bb * eb * w
                     if prim < 0:
                         for j in range(area_count, area_count + infinite_count):
-                            row = lights[j]
-                            if light_set.seen1(row, dx, dy, dz):
-                                w = emission_weight(strategy, bsdf_pdf, row[PMF] * light_set.pdf_direction1(row))
-                                lr += br * row[RADIANCE] * w
-                                lg += bg * row[RADIANCE + 1] * w
-                                lb += bb * row[RADIANCE + 2] * w
+                            if light_set.seen1(lights, j, dx, dy, dz):
+                                w = emission_weight(strategy, bsdf_pdf,
+                                                    lights[j, PMF] * light_set.pdf_direction1(lights, j))
+                                lr += br * lights[j, RADIANCE] * w
+                                lg += bg * lights[j, RADIANCE + 1] * w
+                                lb += bb * lights[j, RADIANCE + 2] * w
                     elif mesh_slot_of[prim] >= 0:
                         er, eg, eb = emissive_mesh.emitted1(mesh_table, mesh_slot_of, prim, dx, dy, dz)
                         w = emission_weight(strategy, bsdf_pdf, mesh_pmf * emissive_mesh.pdf_hit1(

@@ -35,7 +35,7 @@ def disk(u1, u2):
     return r * np.cos(phi), r * np.sin(phi)
 
 
-@njit
+@njit(inline="always")
 def cosine_hemisphere(u1, u2):
     """A cosine-weighted direction about +z (Malley's method on the polar map: independent samples gain nothing
     from the concentric map's lower distortion)."""
@@ -58,14 +58,14 @@ def uniform_cone(u1, u2, cos_max):
     return r * np.cos(phi), r * np.sin(phi), z
 
 
-@njit
+@njit(inline="always")
 def triangle(u1, u2):
     """Uniform barycentrics (b1, b2) of the second and third vertex of a triangle."""
     root = np.sqrt(u1)
     return 1.0 - root, u2 * root
 
 
-@njit
+@njit(inline="always")
 def basis(nx, ny, nz):
     """Two unit tangents completing the unit normal n (Duff et al. 2017)."""
     sign = 1.0 if nz >= 0.0 else -1.0
@@ -74,14 +74,14 @@ def basis(nx, ny, nz):
     return 1.0 + sign * nx * nx * a, sign * b, -sign * nx, b, sign + ny * ny * a, -ny
 
 
-@njit
+@njit(inline="always")
 def power_heuristic(pdf_a, pdf_b):
     a2 = pdf_a * pdf_a
     total = a2 + pdf_b * pdf_b
     return a2 / total if total > 0.0 else 0.0
 
 
-@njit
+@njit(inline="always")
 def sample_discrete(cdf, u):
     """The index i with cdf[i−1] <= u < cdf[i] (the last one where u reaches past the end)."""
     return min(np.searchsorted(cdf, u, side="right"), len(cdf) - 1)

@@ -7,12 +7,12 @@ from ..jit import njit
 from ..sampling import INV_PI, cosine_hemisphere, square_to_cosine_hemisphere
 
 
-@njit
+@njit(inline="always")
 def pdf1(wiz):
     return max(wiz, 0.0) * INV_PI
 
 
-@njit
+@njit(inline="always")
 def sample1(u1, u2):
     return cosine_hemisphere(u1, u2)
 

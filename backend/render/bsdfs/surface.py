@@ -40,7 +40,7 @@ def material_table(scene) -> np.ndarray:
                                                axis=1))
 
 
-@njit
+@njit(inline="always")
 def diffuse_albedo1(table, m, woz, wiz):
     """The Lambertian albedo left after the coat's Fresnel reflection on the way in and on the way out."""
     r, g, b = table[m, DIFFUSE], table[m, DIFFUSE + 1], table[m, DIFFUSE + 2]
@@ -55,7 +55,7 @@ def diffuse_albedo1(table, m, woz, wiz):
     return r, g, b
 
 
-@njit
+@njit(inline="always")
 def eval1(table, m, wox, woy, woz, wix, wiy, wiz):
     """f · cosθi of both lobes."""
     cos_i = lambert.pdf1(wiz)
@@ -68,7 +68,7 @@ def eval1(table, m, wox, woy, woz, wix, wiy, wiz):
     return r, g, b
 
 
-@njit
+@njit(inline="always")
 def pdf1(table, m, wox, woy, woz, wix, wiy, wiz):
     """The density of `sample1`: both lobes count, for MIS and for the weight."""
     p = table[m, P_SPECULAR]
@@ -78,7 +78,7 @@ def pdf1(table, m, wox, woy, woz, wix, wiy, wiz):
     return density
 
 
-@njit
+@njit(inline="always")
 def sample1(table, m, wox, woy, woz, u_lobe, u1, u2):
     """A direction from the lobe mixture; `u_lobe` chooses the lobe."""
     if u_lobe < table[m, P_SPECULAR]:

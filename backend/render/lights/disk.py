@@ -9,7 +9,7 @@ from . import planar
 from .base import AREA, DISK, SIZE_A, luminance, new_row
 
 
-def row(to_world: np.ndarray, radiance: np.ndarray, size: np.ndarray) -> tuple[np.ndarray, float]:
+def make_row(to_world: np.ndarray, radiance: np.ndarray, size: np.ndarray) -> tuple[np.ndarray, float]:
     """The light's row and its power."""
     r = new_row(DISK, to_world, radiance)
     r[SIZE_A] = float(size[0])
@@ -18,14 +18,14 @@ def row(to_world: np.ndarray, radiance: np.ndarray, size: np.ndarray) -> tuple[n
 
 
 @njit
-def sample1(row, px, py, pz, u1, u2):
+def sample1(lights, i, px, py, pz, u1, u2):
     a, b = disk(u1, u2)
-    return planar.sample_at(row, px, py, pz, a * row[SIZE_A], b * row[SIZE_A])
+    return planar.sample_at(lights, i, px, py, pz, a * lights[i, SIZE_A], b * lights[i, SIZE_A])
 
 
 @njit
-def intersect1(row, ox, oy, oz, dx, dy, dz):
-    t, lx, ly, lz = planar.plane_hit(row, ox, oy, oz, dx, dy, dz)
-    if not (t > 0.0 and t < np.inf) or lx * lx + ly * ly + lz * lz > row[SIZE_A] ** 2:
+def intersect1(lights, i, ox, oy, oz, dx, dy, dz):
+    t, lx, ly, lz = planar.plane_hit(lights, i, ox, oy, oz, dx, dy, dz)
+    if not (t > 0.0 and t < np.inf) or lx * lx + ly * ly + lz * lz > lights[i, SIZE_A] ** 2:
         return np.inf
     return t

@@ -12,7 +12,7 @@ from ..sampling import basis, uniform_cone
 from .base import AXIS, DELTA, DISTANT, RADIANCE, SIZE_A, luminance, new_row
 
 
-def row(to_world: np.ndarray, irradiance: np.ndarray, size: np.ndarray, scene_radius: float):
+def make_row(to_world: np.ndarray, irradiance: np.ndarray, size: np.ndarray, scene_radius: float):
     """The light's row and its power."""
     half_angle = float(size[0])
     delta = half_angle <= 1e-6
@@ -25,22 +25,22 @@ def row(to_world: np.ndarray, irradiance: np.ndarray, size: np.ndarray, scene_ra
 
 
 @njit
-def pdf_direction1(row):
-    return 1.0 / (2.0 * np.pi * (1.0 - row[SIZE_A]))
+def pdf_direction1(lights, i):
+    return 1.0 / (2.0 * np.pi * (1.0 - lights[i, SIZE_A]))
 
 
 @njit
-def sample1(row, px, py, pz, u1, u2):
-    ax, ay, az = row[AXIS], row[AXIS + 1], row[AXIS + 2]
-    if row[DELTA] > 0.0:
-        return ax, ay, az, np.inf, row[RADIANCE], row[RADIANCE + 1], row[RADIANCE + 2], 1.0
+def sample1(lights, i, px, py, pz, u1, u2):
+    ax, ay, az = lights[i, AXIS], lights[i, AXIS + 1], lights[i, AXIS + 2]
+    if lights[i, DELTA] > 0.0:
+        return ax, ay, az, np.inf, lights[i, RADIANCE], lights[i, RADIANCE + 1], lights[i, RADIANCE + 2], 1.0
     sx, sy, sz, tx, ty, tz = basis(ax, ay, az)
-    lx, ly, lz = uniform_cone(u1, u2, row[SIZE_A])
+    lx, ly, lz = uniform_cone(u1, u2, lights[i, SIZE_A])
     return (lx * sx + ly * tx + lz * ax, lx * sy + ly * ty + lz * ay, lx * sz + ly * tz + lz * az, np.inf,
-            row[RADIANCE], row[RADIANCE + 1], row[RADIANCE + 2], pdf_direction1(row))
+            lights[i, RADIANCE], lights[i, RADIANCE + 1], lights[i, RADIANCE + 2], pdf_direction1(lights, i))
 
 
 @njit
-def seen1(row, dx, dy, dz):
+def seen1(lights, i, dx, dy, dz):
     """Whether an escaping ray looks into the light's cone."""
-    return row[DELTA] == 0.0 and dx * row[AXIS] + dy * row[AXIS + 1] + dz * row[AXIS + 2] >= row[SIZE_A]
+    return lights[i, DELTA] == 0.0 and dx * lights[i, AXIS] + dy * lights[i, AXIS + 1] + dz * lights[i, AXIS + 2] >= lights[i, SIZE_A]

@@ -63,7 +63,7 @@ class EmissiveMesh:
                             np.ascontiguousarray(d, np.float64), np.asarray(t, np.float64))
 
 
-@njit
+@njit(inline="always")
 def sample1(corners, table, cdf, px, py, pz, u_select, u1, u2):
     """A point chosen by power and uniformly by area: direction, distance, radiance and solid-angle density."""
     s = sample_discrete(cdf, u_select)
@@ -82,7 +82,7 @@ def sample1(corners, table, cdf, px, py, pz, u_select, u1, u2):
             table[s, PDF_AREA] * dist2 / max(abs(cos_light), _TINY32))
 
 
-@njit
+@njit(inline="always")
 def emitted1(table, slot_of, triangle_id, dx, dy, dz):
     """Radiance leaving a hit triangle towards the ray's origin (zero for non-emitters and unlit back faces)."""
     s = slot_of[triangle_id]
@@ -94,7 +94,7 @@ def emitted1(table, slot_of, triangle_id, dx, dy, dz):
     return table[s, RADIANCE], table[s, RADIANCE + 1], table[s, RADIANCE + 2]
 
 
-@njit
+@njit(inline="always")
 def pdf_hit1(table, slot_of, triangle_id, dx, dy, dz, t):
     """Solid-angle density with which `sample1` would have chosen this hit (before the light choice)."""
     s = max(slot_of[triangle_id], 0)

@@ -21,23 +21,23 @@ def light_row(kind: int, to_world: np.ndarray, radiance: np.ndarray, size: np.nd
     """The row of one UsdLux light and its power."""
     radiance = np.asarray(radiance, np.float64)
     if kind == RECT:
-        return rect.row(to_world, radiance, size)
+        return rect.make_row(to_world, radiance, size)
     if kind == DISK:
-        return disk.row(to_world, radiance, size)
+        return disk.make_row(to_world, radiance, size)
     if kind == SPHERE:
-        return sphere.row(to_world, radiance, size, cone)
+        return sphere.make_row(to_world, radiance, size, cone)
     if kind == DISTANT:
-        return distant.row(to_world, radiance, size, scene_radius)
+        return distant.make_row(to_world, radiance, size, scene_radius)
     if kind == DOME:
-        return dome.row(radiance, scene_radius)
+        return dome.make_row(radiance, scene_radius)
     raise ValueError(f"unknown light kind {kind}")
 
 
 class Light:
-    """One light's row, with the array forms of its functions."""
+    """One light: its row (`index`) in a light table, with the array forms of its functions."""
 
     def __init__(self, row: np.ndarray, power: float = 0.0):
-        self.row = row
+        self.table, self.index = row.reshape(1, ROW), 0
         self.power = power
 
     @classmethod
@@ -45,25 +45,32 @@ class Light:
         return cls(*light_row(kind, to_world, radiance, size, cone, scene_radius))
 
     @property
+    def row(self) -> np.ndarray:
+        return self.table[self.index]
+
+    @property
     def is_delta(self) -> bool:
         return bool(self.row[DELTA])
 
     def sample(self, p: np.ndarray, u: np.ndarray) -> LightSample:
-        out = _sample_all(self.row, np.ascontiguousarray(p, np.float64), np.ascontiguousarray(u, np.float64))
+        out = _sample_all(self.table, self.index, _f64(p), _f64(u))
         return LightSample(out[:, 0:3], out[:, 3], out[:, 4:7], out[:, 7])
 
     def intersect(self, o: np.ndarray, d: np.ndarray) -> np.ndarray:
-        return _intersect_all(self.row, np.ascontiguousarray(o, np.float64), np.ascontiguousarray(d, np.float64))
+        return _intersect_all(self.table, self.index, _f64(o), _f64(d))
 
     def pdf_hit(self, o: np.ndarray, d: np.ndarray, t: np.ndarray) -> np.ndarray:
-        return _pdf_hit_all(self.row, np.ascontiguousarray(o, np.float64), np.ascontiguousarray(d, np.float64),
-                            np.asarray(t, np.float64))
+        return _pdf_hit_all(self.table, self.index, _f64(o), _f64(d), np.asarray(t, np.float64))
 
     def seen(self, d: np.ndarray) -> np.ndarray:
-        return _seen_all(self.row, np.ascontiguousarray(d, np.float64))
+        return _seen_all(self.table, self.index, _f64(d))
 
     def pdf_direction(self) -> float:
-        return pdf_direction1(self.row)
+        return pdf_direction1(self.table, self.index)
+
+
+def _f64(a: np.ndarray) -> np.ndarray:
+    return np.ascontiguousarray(a, np.float64)
 
 
 class LightSet:
@@ -94,9 +101,9 @@ class LightSet:
             self.cdf[-1] = 1.0
         self.table = np.zeros((max(len(entries), 1), ROW))
         for index, (entry, p) in enumerate(zip(entries, pmf)):
-            entry.row[PMF], entry.row[CDF_BELOW] = p, self.cdf[index] - p
             self.table[index] = entry.row
-            entry.row = self.table[index]  # the handles read their row in the table, probability included
+            self.table[index, PMF], self.table[index, CDF_BELOW] = p, self.cdf[index] - p
+            entry.table, entry.index = self.table, index  # the handles read their row here, probability included
         self.count = len(entries)
         self.area_count, self.infinite_count = len(area), len(infinite)
         self.mesh_pmf = float(pmf[-1]) if len(self.mesh) else 0.0
@@ -115,111 +122,111 @@ class LightSet:
 
 
 @njit
-def sample1(row, px, py, pz, u1, u2):
+def sample1(lights, i, px, py, pz, u1, u2):
     """A sample of one analytic light: direction, distance, radiance and its own solid-angle density."""
-    kind = row[KIND]
+    kind = lights[i, KIND]
     if kind == RECT:
-        return rect.sample1(row, px, py, pz, u1, u2)
+        return rect.sample1(lights, i, px, py, pz, u1, u2)
     if kind == DISK:
-        return disk.sample1(row, px, py, pz, u1, u2)
+        return disk.sample1(lights, i, px, py, pz, u1, u2)
     if kind == SPHERE:
-        return sphere.sample1(row, px, py, pz, u1, u2)
+        return sphere.sample1(lights, i, px, py, pz, u1, u2)
     if kind == DISTANT:
-        return distant.sample1(row, px, py, pz, u1, u2)
-    return dome.sample1(row, px, py, pz, u1, u2)
+        return distant.sample1(lights, i, px, py, pz, u1, u2)
+    return dome.sample1(lights, i, px, py, pz, u1, u2)
 
 
 @njit
-def intersect1(row, ox, oy, oz, dx, dy, dz):
+def intersect1(lights, i, ox, oy, oz, dx, dy, dz):
     """Distance along a unit ray to an area light's emitting surface; inf where missed."""
-    kind = row[KIND]
+    kind = lights[i, KIND]
     if kind == RECT:
-        return rect.intersect1(row, ox, oy, oz, dx, dy, dz)
+        return rect.intersect1(lights, i, ox, oy, oz, dx, dy, dz)
     if kind == DISK:
-        return disk.intersect1(row, ox, oy, oz, dx, dy, dz)
-    return sphere.intersect1(row, ox, oy, oz, dx, dy, dz)
+        return disk.intersect1(lights, i, ox, oy, oz, dx, dy, dz)
+    return sphere.intersect1(lights, i, ox, oy, oz, dx, dy, dz)
 
 
 @njit
-def emitted1(row, ox, oy, oz):
+def emitted1(lights, i, ox, oy, oz):
     """Radiance from an area light towards the origin of a ray that hits it."""
-    if row[KIND] == SPHERE:
-        return sphere.emitted1(row, ox, oy, oz)
-    return row[RADIANCE], row[RADIANCE + 1], row[RADIANCE + 2]
+    if lights[i, KIND] == SPHERE:
+        return sphere.emitted1(lights, i, ox, oy, oz)
+    return lights[i, RADIANCE], lights[i, RADIANCE + 1], lights[i, RADIANCE + 2]
 
 
 @njit
-def pdf_hit1(row, ox, oy, oz, dx, dy, dz, t):
+def pdf_hit1(lights, i, ox, oy, oz, dx, dy, dz, t):
     """The solid-angle density with which `sample1` would have chosen where a ray from o hits the light."""
-    if row[KIND] == SPHERE:
-        return sphere.pdf_hit1(row, ox, oy, oz)
-    return planar.pdf_hit(row, dx, dy, dz, t)
+    if lights[i, KIND] == SPHERE:
+        return sphere.pdf_hit1(lights, i, ox, oy, oz)
+    return planar.pdf_hit(lights, i, dx, dy, dz, t)
 
 
 @njit
-def seen1(row, dx, dy, dz):
+def seen1(lights, i, dx, dy, dz):
     """Whether a ray that leaves the scene in direction d sees this light at infinity."""
-    if row[KIND] == DISTANT:
-        return distant.seen1(row, dx, dy, dz)
+    if lights[i, KIND] == DISTANT:
+        return distant.seen1(lights, i, dx, dy, dz)
     return True
 
 
 @njit
-def pdf_direction1(row):
-    if row[KIND] == DISTANT:
-        return distant.pdf_direction1(row)
-    return dome.pdf_direction1(row)
+def pdf_direction1(lights, i):
+    if lights[i, KIND] == DISTANT:
+        return distant.pdf_direction1(lights, i)
+    return dome.pdf_direction1(lights, i)
 
 
-@njit
-def set_sample1(table, count, cdf, corners, mesh_table, mesh_cdf, px, py, pz, u_select, u1, u2):
+@njit(inline="always")
+def set_sample1(lights, count, cdf, corners, mesh_table, mesh_cdf, px, py, pz, u_select, u1, u2):
     """A light chosen by power and sampled: direction, distance, radiance, density (choice included), delta."""
-    index = 0 if count == 1 else sample_discrete(cdf, u_select)
-    row = table[index]
-    p = row[PMF]
-    if row[KIND] == MESH:
+    i = 0 if count == 1 else sample_discrete(cdf, u_select)
+    p = lights[i, PMF]
+    if lights[i, KIND] == MESH:
         # The choice's number, rescaled to [0, 1), picks the triangle.
         u_rest = u_select
         if p < 1.0:
-            u_rest = min(max((u_select - row[CDF_BELOW]) / p, 0.0), 1.0 - 2.0 ** -53)
+            u_rest = min(max((u_select - lights[i, CDF_BELOW]) / p, 0.0), 1.0 - 2.0 ** -53)
         wx, wy, wz, dist, r, g, b, pdf = emissive_mesh.sample1(corners, mesh_table, mesh_cdf, px, py, pz, u_rest,
                                                                u1, u2)
         return wx, wy, wz, dist, r, g, b, pdf * p, False
-    wx, wy, wz, dist, r, g, b, pdf = sample1(row, px, py, pz, u1, u2)
-    return wx, wy, wz, dist, r, g, b, pdf * p, row[DELTA] > 0.0
+    wx, wy, wz, dist, r, g, b, pdf = sample1(lights, i, px, py, pz, u1, u2)
+    return wx, wy, wz, dist, r, g, b, pdf * p, lights[i, DELTA] > 0.0
 
 
 @njit
-def _sample_all(row, p, u):
+def _sample_all(lights, i, p, u):
     out = np.empty((len(p), 8))
-    for i in range(len(p)):
-        (out[i, 0], out[i, 1], out[i, 2], out[i, 3], out[i, 4], out[i, 5], out[i, 6],
-         out[i, 7]) = sample1(row, p[i, 0], p[i, 1], p[i, 2], u[i, 0], u[i, 1])
+    for k in range(len(p)):
+        (out[k, 0], out[k, 1], out[k, 2], out[k, 3], out[k, 4], out[k, 5], out[k, 6],
+         out[k, 7]) = sample1(lights, i, p[k, 0], p[k, 1], p[k, 2], u[k, 0], u[k, 1])
     return out
 
 
 @njit
 def _set_sample_all(table, count, cdf, corners, mesh_table, mesh_cdf, p, u_select, u):
     out = np.empty((len(p), 9))
-    for i in range(len(p)):
-        (out[i, 0], out[i, 1], out[i, 2], out[i, 3], out[i, 4], out[i, 5], out[i, 6], out[i, 7],
-         delta) = set_sample1(table, count, cdf, corners, mesh_table, mesh_cdf, p[i, 0], p[i, 1], p[i, 2],
-                              u_select[i], u[i, 0], u[i, 1])
-        out[i, 8] = 1.0 if delta else 0.0
+    for k in range(len(p)):
+        (out[k, 0], out[k, 1], out[k, 2], out[k, 3], out[k, 4], out[k, 5], out[k, 6], out[k, 7],
+         delta) = set_sample1(table, count, cdf, corners, mesh_table, mesh_cdf, p[k, 0], p[k, 1], p[k, 2],
+                              u_select[k], u[k, 0], u[k, 1])
+        out[k, 8] = 1.0 if delta else 0.0
     return out
 
 
 @njit
-def _intersect_all(row, o, d):
-    return np.array([intersect1(row, o[i, 0], o[i, 1], o[i, 2], d[i, 0], d[i, 1], d[i, 2]) for i in range(len(o))])
+def _intersect_all(lights, i, o, d):
+    return np.array([intersect1(lights, i, o[k, 0], o[k, 1], o[k, 2], d[k, 0], d[k, 1], d[k, 2])
+                     for k in range(len(o))])
 
 
 @njit
-def _pdf_hit_all(row, o, d, t):
-    return np.array([pdf_hit1(row, o[i, 0], o[i, 1], o[i, 2], d[i, 0], d[i, 1], d[i, 2], t[i])
-                     for i in range(len(o))])
+def _pdf_hit_all(lights, i, o, d, t):
+    return np.array([pdf_hit1(lights, i, o[k, 0], o[k, 1], o[k, 2], d[k, 0], d[k, 1], d[k, 2], t[k])
+                     for k in range(len(o))])
 
 
 @njit
-def _seen_all(row, d):
-    return np.array([seen1(row, d[i, 0], d[i, 1], d[i, 2]) for i in range(len(d))])
+def _seen_all(lights, i, d):
+    return np.array([seen1(lights, i, d[k, 0], d[k, 1], d[k, 2]) for k in range(len(d))])

@@ -8,7 +8,7 @@ from . import planar
 from .base import AREA, AXIS_X, AXIS_Y, RECT, SIZE_A, SIZE_B, luminance, new_row
 
 
-def row(to_world: np.ndarray, radiance: np.ndarray, size: np.ndarray) -> tuple[np.ndarray, float]:
+def make_row(to_world: np.ndarray, radiance: np.ndarray, size: np.ndarray) -> tuple[np.ndarray, float]:
     """The light's row and its power."""
     r = new_row(RECT, to_world, radiance)
     r[SIZE_A], r[SIZE_B] = 0.5 * float(size[0]), 0.5 * float(size[1])
@@ -17,18 +17,18 @@ def row(to_world: np.ndarray, radiance: np.ndarray, size: np.ndarray) -> tuple[n
 
 
 @njit
-def sample1(row, px, py, pz, u1, u2):
-    return planar.sample_at(row, px, py, pz, (2.0 * u1 - 1.0) * row[SIZE_A], (2.0 * u2 - 1.0) * row[SIZE_B])
+def sample1(lights, i, px, py, pz, u1, u2):
+    return planar.sample_at(lights, i, px, py, pz, (2.0 * u1 - 1.0) * lights[i, SIZE_A], (2.0 * u2 - 1.0) * lights[i, SIZE_B])
 
 
 @njit
-def intersect1(row, ox, oy, oz, dx, dy, dz):
+def intersect1(lights, i, ox, oy, oz, dx, dy, dz):
     """Distance to the emitting face along a unit ray; inf where missed or seen from behind."""
-    t, lx, ly, lz = planar.plane_hit(row, ox, oy, oz, dx, dy, dz)
+    t, lx, ly, lz = planar.plane_hit(lights, i, ox, oy, oz, dx, dy, dz)
     if not (t > 0.0 and t < np.inf):
         return np.inf
-    if abs(lx * row[AXIS_X] + ly * row[AXIS_X + 1] + lz * row[AXIS_X + 2]) > row[SIZE_A]:
+    if abs(lx * lights[i, AXIS_X] + ly * lights[i, AXIS_X + 1] + lz * lights[i, AXIS_X + 2]) > lights[i, SIZE_A]:
         return np.inf
-    if abs(lx * row[AXIS_Y] + ly * row[AXIS_Y + 1] + lz * row[AXIS_Y + 2]) > row[SIZE_B]:
+    if abs(lx * lights[i, AXIS_Y] + ly * lights[i, AXIS_Y + 1] + lz * lights[i, AXIS_Y + 2]) > lights[i, SIZE_B]:
         return np.inf
     return t
