@@ -12,6 +12,11 @@ second = width × height × spp / seconds. What each time covers:
 - Troupe: `LocalEngine.render` on warm workers (started, scene placed and BVH built by a 1-spp warm-up render):
   the SCENE handshake, the whole frame protocol and the rasterizer.
 
+What a user waits for is measured too: the whole `troupe render cornell` process at --process-spp (1024 by
+default) on all cores, start to exit, against the whole process of the Mitsuba anchor (`anchors.py mitsuba`: Python
+start, import, scene load, a 1-spp warm-up, the render, the image written); and the tracer's kernels compiled cold
+into an empty cache (`troupe warm`, what set-up pays once per host) and loaded warm from it.
+
 With --repeats N each measurement is the fastest of N rounds (the cores may be shared). The report also gives the
 parallel efficiency S_n / n = T_1 / (n T_n), and the actor runtime's overhead. The target is judged on the overhead
 paired by unit (`run_paired_overhead`, --overhead-rounds): how much slower each work unit traces inside an actor
@@ -44,8 +49,9 @@ import anchors  # noqa: E402
 
 CORNELL_USD = REPO / "scenes" / "cornell.usda"
 
-TARGET_VS_CYCLES = 3.0  # Troupe on all cores ≥ 3× Cycles' paths per second
-TARGET_VS_MITSUBA = 0.5  # … and ≥ 0.5× Mitsuba 3's
+TARGET_VS_CYCLES = 3.0  # Troupe ≥ 3× Cycles' paths per CPU-second, warm
+TARGET_VS_MITSUBA = 0.6  # … and ≥ 0.6× Mitsuba 3's; the whole troupe render process ≥ 0.6× Mitsuba's whole process
+TARGET_COLD_COMPILE = 10.0  # seconds, once per host
 TARGET_EFFICIENCY_2 = 0.95  # S_2 / 2
 TARGET_OVERHEAD = 0.03  # the actor runtime's own share of render time
 
@@ -147,6 +153,35 @@ def run_troupe(scene, settings, actors: int) -> dict:
             "paths": result.paths, "paths_per_second": result.paths / result.seconds,
             "overhead": result.overhead, "phases": phase_totals(result.actor_stats),
             "mean": anchors.channel_means(result.image), "finite": bool(np.isfinite(result.image).all())}
+
+
+def run_whole_process(command: list[str], env: dict | None = None) -> float:
+    """Wall seconds of a command from its start to its exit."""
+    start = time.perf_counter()
+    done = subprocess.run(command, capture_output=True, text=True, env=env)
+    seconds = time.perf_counter() - start
+    if done.returncode != 0:
+        raise RuntimeError(f"{' '.join(command)} failed:\n{done.stderr[-3000:]}")
+    return seconds
+
+
+def run_processes(args) -> dict:
+    """What a user waits for: the whole troupe render and Mitsuba processes, and the kernels' cold compile and warm
+    load."""
+    with tempfile.TemporaryDirectory() as folder:
+        troupe = str(Path(sys.executable).with_name("troupe"))
+        spp = str(args.process_spp)
+        render = run_whole_process([troupe, "render", "cornell", "-o", str(Path(folder) / "cornell.exr"), "--spp",
+                                    spp, "--resolution", f"{args.resolution}x{args.resolution}",
+                                    "--max-depth", str(args.max_depth)])
+        mitsuba = run_whole_process([sys.executable, str(BENCHMARKS / "anchors.py"), "mitsuba", "--spp", spp,
+                                     "--max-depth", str(args.max_depth), "--resolution", str(args.resolution),
+                                     "--exr", str(Path(folder) / "mitsuba.exr")])
+        env = {**os.environ, "TROUPE_KERNEL_CACHE": str(Path(folder) / "kernels")}
+        cold = run_whole_process([troupe, "warm"], env)
+        warm = run_whole_process([troupe, "warm"], env)
+    return {"spp": args.process_spp, "troupe_render_seconds": render, "mitsuba_process_seconds": mitsuba,
+            "cold_compile_seconds": cold, "warm_load_seconds": warm}
 
 
 def _cores() -> list[int]:
@@ -278,13 +313,27 @@ def report(results: dict) -> str:
 
     wall_overhead = (one["seconds"] - alone["seconds"]) / one["seconds"]
     cpu_overhead = (one["cpu_seconds"] - alone["cpu_seconds"]) / one["cpu_seconds"]
-    vs_cycles = full["paths_per_second"] / cycles["paths_per_second"]
-    vs_mitsuba = full["paths_per_second"] / mitsuba["paths_per_second"]
+
+    def per_cpu_second(r):
+        return r["paths"] / r["cpu_seconds"]
+    vs_cycles = per_cpu_second(full) / per_cpu_second(cycles)
+    vs_mitsuba = per_cpu_second(full) / per_cpu_second(mitsuba)
+    process = results["processes"]
+    whole = process["mitsuba_process_seconds"] / process["troupe_render_seconds"]
+    lines += ["", f"What a user waits for ({process['spp']} spp, all cores): the whole `troupe render` process "
+              f"{process['troupe_render_seconds']:.2f} s, Mitsuba's whole process "
+              f"{process['mitsuba_process_seconds']:.2f} s; the kernels compiled into an empty cache "
+              f"{process['cold_compile_seconds']:.1f} s (once per host, at set-up), loaded from it "
+              f"{process['warm_load_seconds']:.2f} s (both as whole `troupe warm` processes)."]
     lines += ["", "| target | measured | |", "|---|---:|---|",
-              f"| Troupe, all {full['actors']} cores ≥ {TARGET_VS_CYCLES:g}× Cycles' paths/s | {vs_cycles:.2f}× | "
-              f"{_verdict(vs_cycles >= TARGET_VS_CYCLES)} |",
-              f"| Troupe, all {full['actors']} cores ≥ {TARGET_VS_MITSUBA:g}× Mitsuba 3's paths/s | "
-              f"{vs_mitsuba:.2f}× | {_verdict(vs_mitsuba >= TARGET_VS_MITSUBA)} |"]
+              f"| Troupe, all {full['actors']} cores, ≥ {TARGET_VS_CYCLES:g}× Cycles' paths per CPU-second | "
+              f"{vs_cycles:.2f}× | {_verdict(vs_cycles >= TARGET_VS_CYCLES)} |",
+              f"| Troupe, all {full['actors']} cores, ≥ {TARGET_VS_MITSUBA:g}× Mitsuba 3's paths per CPU-second | "
+              f"{vs_mitsuba:.2f}× | {_verdict(vs_mitsuba >= TARGET_VS_MITSUBA)} |",
+              f"| the whole `troupe render` process ≥ {TARGET_VS_MITSUBA:g}× Mitsuba's whole process (speed) | "
+              f"{whole:.2f}× | {_verdict(whole >= TARGET_VS_MITSUBA)} |",
+              f"| a cold compile ≤ {TARGET_COLD_COMPILE:g} s | {process['cold_compile_seconds']:.1f} s | "
+              f"{_verdict(process['cold_compile_seconds'] <= TARGET_COLD_COMPILE)} |"]
     two = next((t for t in troupe if t["actors"] == 2), None)
     if two is not None:
         efficiency = one["seconds"] / two["seconds"] / 2
@@ -320,6 +369,8 @@ def main(argv: list[str] | None = None) -> int:
                         help="Troupe actor counts (default: 1, 2 and all cores)")
     parser.add_argument("--overhead-rounds", type=int, default=5,
                         help="rounds of the overhead measurement paired by unit")
+    parser.add_argument("--process-spp", type=int, default=1024,
+                        help="spp of the whole-process comparison with Mitsuba (default 1024)")
     parser.add_argument("--json", type=Path, help="also write the measurements here")
     args = parser.parse_args(argv)
     if args.repeats < 1 or args.spp < 1 or args.overhead_rounds < 1:
@@ -356,6 +407,8 @@ def main(argv: list[str] | None = None) -> int:
     results["troupe"] = [best[f"troupe-{n}"] for n in counts]
     print(f"overhead paired by unit: {args.overhead_rounds} rounds", file=sys.stderr, flush=True)
     results["paired_overhead"] = run_paired_overhead(scene, settings, args.overhead_rounds)
+    print(f"whole processes at {args.process_spp} spp; the kernels cold and warm", file=sys.stderr, flush=True)
+    results["processes"] = run_processes(args)
 
     results["load_average_end"] = list(os.getloadavg())
     if args.json:

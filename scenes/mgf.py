@@ -326,7 +326,9 @@ def triangulate_polygon(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     u, v = _frame(normal)
     xy = np.stack([points @ u, points @ v], -1)  # counter-clockwise in this plane
     edge = np.roll(xy, -1, axis=0) - xy
-    turn = np.arctan2(np.cross(np.roll(edge, 1, axis=0), edge), (np.roll(edge, 1, axis=0) * edge).sum(-1))
+    before = np.roll(edge, 1, axis=0)
+    # The 2-D cross product written out: numpy 2 deprecates np.cross of 2-vectors.
+    turn = np.arctan2(before[:, 0] * edge[:, 1] - before[:, 1] * edge[:, 0], (before * edge).sum(-1))
     if np.all(turn > -1e-9) and np.all(np.abs(turn) < math.pi - 1e-9) and abs(turn.sum() - 2 * math.pi) < 1e-6:
         i = np.arange(1, n - 1)
         return np.stack([np.zeros(n - 2, int), i, i + 1], -1), normal

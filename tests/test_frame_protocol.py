@@ -251,3 +251,23 @@ def test_render_settings_cross_the_wire_with_their_sampler_and_features():
             settings_from_wire({**wire, "features": features})
     with pytest.raises(ValueError, match="features must be True or False"):
         RenderSettings(64, 32, features=1)
+
+
+def test_settings_are_bounded_and_a_unit_outside_its_frame_is_rejected_without_tracing():
+    from troupe.backend.frame.payloads import PayloadError, settings_from_wire, settings_to_wire
+
+    wire = settings_to_wire(RenderSettings(64, 32))
+    for field, bad in (("width", 0), ("height", -4), ("spp", 0), ("width", 1 << 17), ("spp", 1 << 40),
+                       ("max_depth", -2), ("seed", -1)):
+        with pytest.raises(PayloadError, match=field):
+            settings_from_wire({**wire, field: bad})
+    # A well-formed RAY whose ranges run past the frame (which would make the actor allocate whatever it is told)
+    # is rejected like any bad message, and the frame still finishes with every tile.
+    troupe = Troupe(2, seed=1)
+    huge = Message(M.RAY, "rogue", [999, 0, 0, 0, 1 << 15, 1 << 15, 0, 1 << 30])
+    past = Message(M.RAY, "rogue", [998, 0, 0, 0, 8, 8, 0, 10 ** 6])
+    troupe.start()  # the SCENE is in the inbox already: the rogue units come after it
+    troupe.inboxes["actor-0"].extend([encode(huge), encode(past)])
+    troupe.run()
+    assert troupe.master.phase == "done", troupe.master.failure
+    assert troupe.master.stats["actor-0"]["bad_messages"] == 2

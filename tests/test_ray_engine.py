@@ -19,7 +19,8 @@ from ray.cluster_utils import Cluster  # noqa: E402
 from troupe.backend.engines import ray as ray_engine, ray_hosting  # noqa: E402
 from troupe.backend.engines.local import LocalEngine  # noqa: E402
 from troupe.backend.frame.master import RenderFailed, plan_frame  # noqa: E402
-from troupe.backend.engines.ray import RayEngine, VersionMismatch, mismatch_from_ray, version_differences  # noqa: E402
+from troupe.backend.engines.ray import (RayEngine, VersionMismatch, check_versions, mismatch_from_ray,  # noqa: E402
+                                       version_differences)
 from troupe.backend.render.work import RenderSettings  # noqa: E402
 
 TESTS = Path(__file__).resolve().parent
@@ -278,6 +279,21 @@ def test_version_differences_name_every_differing_host_and_both_values():
     mismatch = mismatch_from_ray(ray_says, master)
     assert isinstance(mismatch, VersionMismatch) and "Ray: the master has 2.60.0, the cluster 2.59.0" in str(mismatch)
     assert mismatch_from_ray(RuntimeError("connection refused"), master) is None
+
+
+def test_hosts_that_may_differ_in_the_last_bits_are_warned_of_or_refused_when_strict(caplog):
+    master = ray_engine.host_versions()
+    assert {"numpy", "numba", "embree", "cpu"} <= set(master) and master["cpu"]
+    hosts = {"node a": dict(master), "node b": {**master, "cpu": "x86-64-v4", "numba": "0.67.0"}}
+    with caplog.at_level("WARNING"):
+        check_versions(master, hosts)
+    assert f"CPU instruction set: the master has {master['cpu']}, node b x86-64-v4" in caplog.text
+    assert f"numba: the master has {master['numba']}, node b 0.67.0" in caplog.text
+    with pytest.raises(VersionMismatch, match="CPU instruction set"):
+        check_versions(master, hosts, strict=True)
+    caplog.clear()
+    check_versions(master, {"node a": dict(master)}, strict=True)  # the same everywhere: nothing to say
+    assert not caplog.text
 
 
 def test_the_masters_messages_to_an_actor_leave_as_one_batch_in_order_between_two_handlers():

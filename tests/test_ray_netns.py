@@ -29,7 +29,8 @@ pytest.importorskip("ray", reason="the Ray engine needs the cluster extra: pip i
 from troupe.backend.engines.local import LocalEngine  # noqa: E402
 from troupe.backend.render.work import RenderSettings  # noqa: E402
 
-pytestmark = pytest.mark.slow
+# Network namespaces need root: the one place where the README's set-up cannot help, so the one allowed skip.
+pytestmark = [pytest.mark.slow, pytest.mark.may_skip]
 
 BIN = Path(sys.executable).parent
 SETTINGS = RenderSettings(64, 64, spp=8, max_depth=6, seed=11)
@@ -107,7 +108,7 @@ def _teardown(namespaces: list[str]) -> None:
 @pytest.fixture
 def hosts():
     if shutil.which("ip") is None:
-        pytest.skip("iproute2's `ip` is not installed")
+        pytest.fail("iproute2's `ip` is not installed (scripts/test.sh installs it as root)")
     probe = ip("netns", "add", f"{TAG}-probe", check=False)
     if probe.returncode != 0:
         pytest.skip(f"cannot create network namespaces here (`ip netns add` says: {probe.stderr.strip()})")

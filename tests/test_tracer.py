@@ -286,3 +286,30 @@ def test_discrete_choice_inverts_the_cdf_at_and_between_its_boundaries():
                             [0.0, np.nextafter(1.0, 0.0)]])
         expected = np.minimum(np.searchsorted(cdf, u, side="right"), len(cdf) - 1)
         assert np.array_equal([sample_discrete(cdf, v) for v in u], expected), len(cdf)
+
+
+@pytest.mark.slow
+def test_the_compiled_tracer_matches_the_numpy_tracers_1024_spp_cornell_box_within_noise(cornell):
+    # benchmarks/results/cornell-troupe-2048spp.exr was rendered by the numpy wavefront tracer this kernel replaced
+    # (commit e719d37, same scene, sampler and max depth). The kernel's 1024-spp image must agree with it within
+    # the two images' noise, block by block: each block's noise comes from this render's half-buffers (the mean of
+    # the even against the odd samples), the older image's from the same per-sample variance at twice the samples.
+    from troupe.backend.engines.local import LocalEngine
+
+    old_path = Path(__file__).resolve().parents[1] / "benchmarks" / "results" / "cornell-troupe-2048spp.exr"
+    with OpenEXR.File(str(old_path)) as exr:
+        old = exr.channels()["RGB"].pixels.astype(np.float64)
+    with LocalEngine(actors=2) as engine:
+        new = engine.render(cornell, RenderSettings(256, 256, 1024, 6))
+
+    def blocks(a, size=16):
+        return a.reshape(256 // size, size, 256 // size, size, 3).mean(axis=(1, 3))
+
+    half = (new.even.astype(np.float64) - new.odd) / 2.0  # about the full image's error, pixel by pixel
+    noise_new = np.sqrt(blocks(half ** 2) / 16 ** 2)
+    z = (blocks(new.image.astype(np.float64)) - blocks(old)) / np.sqrt(noise_new ** 2 * 1.5 + 1e-12)
+    assert (np.abs(z) < 4).mean() > 0.99, np.abs(z).max()
+    np.testing.assert_allclose(new.image.mean(axis=(0, 1)), old.mean(axis=(0, 1)), rtol=5e-3)
+    # The same check catches a 2 % brighter image.
+    z_off = (blocks(new.image.astype(np.float64)) * 1.02 - blocks(old)) / np.sqrt(noise_new ** 2 * 1.5 + 1e-12)
+    assert (np.abs(z_off) < 4).mean() < 0.9

@@ -75,6 +75,8 @@ _STOP_GRACE = 3.0  # seconds the actors get to leave their event loops after SHU
 _CLIENT_START_RETRIES = 2
 
 VERSION_LABELS = {"python": "Python", "ray": "Ray", "troupe": "troupe", "protocol": "troupe wire protocol"}
+# Differences here change no result but may change an image's last bits: a warning, or refused when strict.
+FLOAT_LABELS = {"numpy": "numpy", "numba": "numba", "embree": "Embree (embreex)", "cpu": "CPU instruction set"}
 
 
 class RayEngineError(RuntimeError):
@@ -92,10 +94,10 @@ class VersionMismatch(RayEngineError):
         self.master, self.hosts = master, hosts
 
 
-def version_differences(master: dict, hosts: dict[str, dict]) -> list[str]:
+def version_differences(master: dict, hosts: dict[str, dict], labels: dict = VERSION_LABELS) -> list[str]:
     """One line per version that differs, naming the master's value and each differing host's."""
     lines = []
-    for key, label in VERSION_LABELS.items():
+    for key, label in labels.items():
         by_value: dict[str, list[str]] = {}
         for where, versions in hosts.items():
             if str(versions.get(key)) != str(master.get(key)):
@@ -105,12 +107,21 @@ def version_differences(master: dict, hosts: dict[str, dict]) -> list[str]:
     return lines
 
 
-def check_versions(master: dict, hosts: dict[str, dict]) -> None:
-    """Raise VersionMismatch if any host's versions differ from the master's."""
+def check_versions(master: dict, hosts: dict[str, dict], strict: bool = False) -> None:
+    """Raise VersionMismatch if any host's Python, Ray, troupe or protocol differs from the master's. A different
+    numpy, numba, Embree or CPU instruction set is logged as a warning (the image is then the same only to its last
+    bits), or raises too when `strict`."""
     lines = version_differences(master, hosts)
     if lines:
         raise VersionMismatch("the Ray cluster does not run what this master runs (every host needs the same "
                               "Python, Ray and troupe): " + "; ".join(lines), master, hosts)
+    floats = version_differences(master, hosts, FLOAT_LABELS)
+    if floats and strict:
+        raise VersionMismatch("the Ray cluster's hosts may compute different last bits (strict_versions asks for "
+                              "the same numpy, numba, Embree and CPU instruction set): " + "; ".join(floats),
+                              master, hosts)
+    if floats:
+        log.warning("the image may differ in its last bits between hosts: %s", "; ".join(floats))
 
 
 def mismatch_from_ray(err: Exception, master: dict) -> VersionMismatch | None:
@@ -168,7 +179,9 @@ class RayEngine:
     def __init__(self, address: str | None = None, actors: int | None = None, *, tracer: str = DEFAULT_TRACER,
                  topology: str = "auto", hops: int = DEFAULT_HOPS, heartbeat_timeout: float = HEARTBEAT_TIMEOUT,
                  stall_timeout: float | None = None, runtime_env: dict | None = None,
-                 start_timeout: float = _START_TIMEOUT):
+                 start_timeout: float = _START_TIMEOUT, strict_versions: bool = False):
+        """`strict_versions`: refuse hosts whose numpy, numba, Embree or CPU instruction set differ from this
+        master's, instead of warning (see check_versions)."""
         if actors is not None and actors < 1:
             raise ValueError(f"actors must be at least 1, not {actors}")
         if heartbeat_timeout <= 0:
@@ -178,6 +191,7 @@ class RayEngine:
         self.heartbeat_timeout, self.stall_timeout = heartbeat_timeout, stall_timeout
         self._poll_wait = heartbeat_timeout / HEARTBEATS_PER_TIMEOUT
         self.runtime_env, self.start_timeout = runtime_env, start_timeout
+        self.strict_versions = strict_versions
         self._owns_ray = False
         self._hosts: dict[str, object] = {}  # actor name -> ActorHost handle
         self._runs: dict[str, object] = {}  # actor name -> the ObjectRef of its event loop
@@ -267,7 +281,7 @@ class RayEngine:
             for name in names:
                 self._hosts[name] = ActorHost.options(**options).remote(name, self.tracer)
             self._where = self._wait_for_actors(names)
-            check_versions(host_versions(), _by_node(self._where))
+            check_versions(host_versions(), _by_node(self._where), self.strict_versions)
             # Neighbours on the ring are, as far as possible, on the same host: most steals stay local.
             ring = sorted(names, key=lambda n: (self._where[n]["node"], int(n.split("-")[1])))
             table = neighbour_table(ring, self.topology)

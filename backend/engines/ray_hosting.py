@@ -30,8 +30,10 @@ import queue
 import socket
 import threading
 import time
+from pathlib import Path
 from typing import Callable
 
+import numpy as np
 import ray
 
 from troupe.protocol import PROTOCOL_VERSION, decode
@@ -48,13 +50,36 @@ _LINGER = 0.2
 
 
 def host_versions() -> dict:
-    """What must match between the master and every host: Python, Ray, troupe and its wire protocol."""
+    """What a host runs. Python, Ray, troupe and its wire protocol must match the master's; numpy, numba, Embree
+    and the CPU's instruction-set class decide the last bits of a traced value, so where they differ an image may
+    differ in its last bits too (see ray.check_versions)."""
+    import embreex
+    import numba
+
     try:
         troupe_version = importlib.metadata.version("troupe")
     except importlib.metadata.PackageNotFoundError:
         troupe_version = "unknown"
     return {"python": platform.python_version(), "ray": ray.__version__, "troupe": troupe_version,
-            "protocol": PROTOCOL_VERSION}
+            "protocol": PROTOCOL_VERSION, "numpy": np.__version__, "numba": numba.__version__,
+            "embree": getattr(embreex, "__version__", None) or importlib.metadata.version("embreex"),
+            "cpu": instruction_set_class()}
+
+
+def instruction_set_class() -> str:
+    """The CPU's x86-64 microarchitecture level (v1 … v4: SSE2, SSE4.2, AVX2 with FMA, AVX-512), which decides
+    the vector code numba and Embree run and glibc's maths routines; elsewhere the machine's name."""
+    machine = platform.machine().lower()
+    if machine not in ("x86_64", "amd64"):
+        return machine
+    try:
+        flags = next((line.split(":", 1)[1].split() for line in Path("/proc/cpuinfo").read_text().splitlines()
+                      if line.startswith("flags")), [])
+    except OSError:
+        return machine
+    levels = [("x86-64-v4", {"avx512f", "avx512bw", "avx512cd", "avx512dq", "avx512vl"}),
+              ("x86-64-v3", {"avx2", "fma", "bmi2", "movbe"}), ("x86-64-v2", {"sse4_2", "popcnt", "ssse3"})]
+    return next((name for name, needed in levels if needed <= set(flags)), "x86-64")
 
 
 class RayChannel:

@@ -44,6 +44,14 @@ def unit_from_wire(value: object) -> WorkUnit:
     return unit
 
 
+def check_unit_within(unit: WorkUnit, settings: RenderSettings) -> None:
+    """A work unit must lie inside its frame's image and samples, which bounds what tracing it allocates."""
+    if unit.x1 > settings.width or unit.y1 > settings.height or unit.s1 > settings.spp:
+        raise PayloadError(f"work unit {unit.unit_id} [{unit.x0}, {unit.x1}) × [{unit.y0}, {unit.y1}), samples "
+                           f"[{unit.s0}, {unit.s1}) lies outside the frame's {settings.width}×{settings.height} "
+                           f"pixels at {settings.spp} spp")
+
+
 def settings_to_wire(settings: RenderSettings) -> dict:
     return {"width": settings.width, "height": settings.height, "spp": settings.spp,
             "max_depth": settings.max_depth, "seed": settings.seed, "sampler": settings.sampler,

@@ -28,7 +28,8 @@ from typing import Callable
 
 from troupe.protocol import Actor, MessageType, method
 
-from .payloads import PayloadError, require, settings_from_wire, tile_to_wire, unit_from_wire, unit_to_wire
+from .payloads import (PayloadError, check_unit_within, require, settings_from_wire, tile_to_wire, unit_from_wire,
+                       unit_to_wire)
 from ..scene.scene_data import SceneData
 from ..render.work import RenderSettings, TileResult
 
@@ -177,6 +178,10 @@ class RenderingActor(Actor):
             return self._reject(msg, err)
         if self._tracer is None:
             return self._fatal(msg, unit.frame, f"RAY unit {unit.unit_id} arrived before any SCENE")
+        try:
+            check_unit_within(unit, self._settings)
+        except PayloadError as err:
+            return self._reject(msg, err)
         t0, cpu0 = self._clock(), time.process_time()
         try:
             tile: TileResult = self._tracer.trace(unit)

@@ -10,6 +10,9 @@ import numpy as np
 # per sample, as Cycles' default); "independent" draws every number independently (error exactly ∝ 1/N, as
 # Mitsuba's default).
 SAMPLERS = ("sobol", "independent")
+# Bounds of what a frame may ask for, so that no message makes an actor allocate without limit: an image side of
+# 65536 pixels, 2^31 samples a pixel (a sample index fits the 32 bits the samplers take), and 2^20 bounces.
+MAX_SIZE, MAX_SPP, MAX_DEPTH = 1 << 16, 1 << 31, 1 << 20
 
 
 @dataclass(frozen=True)
@@ -25,6 +28,11 @@ class RenderSettings:
     features: bool = False
 
     def __post_init__(self):
+        for name, low, high in (("width", 1, MAX_SIZE), ("height", 1, MAX_SIZE), ("spp", 1, MAX_SPP),
+                                ("max_depth", -1, MAX_DEPTH), ("seed", 0, 2 ** 64 - 1)):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or not low <= value <= high:
+                raise ValueError(f"{name} must be an integer from {low} to {high}, not {value!r}")
         if self.sampler not in SAMPLERS:
             raise ValueError(f"unknown sampler {self.sampler!r}; choose one of {', '.join(SAMPLERS)}")
         if not isinstance(self.features, bool):
