@@ -138,7 +138,7 @@ def test_blender_render_is_bitwise_troupe_render_of_the_exported_usd(build, tmp_
     assert np.array_equal(image, reference)
 
 
-def test_frames_differ_only_by_what_moved_and_the_seed_includes_the_frame(tmp_path):
+def test_the_seed_includes_the_frame_so_an_unchanged_scene_differs_only_in_noise(tmp_path):
     scene = cornell_box((32, 32))
     troupe_settings(scene, samples=4)
     first = render_still(scene, tmp_path / "a.exr")
@@ -147,6 +147,28 @@ def test_frames_differ_only_by_what_moved_and_the_seed_includes_the_frame(tmp_pa
     # Nothing moved, but the random numbers are a function of the frame: the noise differs, the mean does not.
     assert not np.array_equal(first, second)
     assert second.mean() == pytest.approx(first.mean(), rel=0.1)
+
+
+def test_an_animated_frame_is_the_still_render_of_its_pose(tmp_path):
+    # Frames differ only by what moved: frame 3 of an animation in which the tall box slides is bitwise the render of
+    # a still scene with the box put where frame 3 has it, and differs from frame 1.
+    scene = cornell_box((32, 32))
+    troupe_settings(scene, samples=4)
+    tall = bpy.data.objects["Tall"]
+    start, shift = tall.location.x, 0.3 * tall.dimensions.x
+    tall.keyframe_insert("location", frame=1)
+    tall.location.x = start + shift
+    tall.keyframe_insert("location", frame=3)
+    scene.frame_set(1)
+    first = render_still(scene, tmp_path / "frame1.exr")
+    scene.frame_set(3)
+    animated = render_still(scene, tmp_path / "frame3.exr")
+    tall.animation_data_clear()
+    tall.location.x = start + shift
+    scene.frame_set(3)
+    still = render_still(scene, tmp_path / "still.exr")
+    assert np.array_equal(animated, still)
+    assert not np.array_equal(animated, first)
 
 
 # --- the persistent backend --------------------------------------------------------------------------------------

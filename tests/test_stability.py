@@ -1,18 +1,10 @@
-"""The stability suite (benchmarks/stability.py): scenes where Monte Carlo methods fail, each case asserting its
+"""The stability suite (stability_cases.py): scenes where Monte Carlo methods fail, each case asserting its
 expected outcome and that no path or pixel came out NaN or Inf."""
 from __future__ import annotations
 
-import importlib.util
-import sys
-from pathlib import Path
-
 import pytest
 
-_PATH = Path(__file__).resolve().parents[1] / "benchmarks" / "stability.py"
-_spec = importlib.util.spec_from_file_location("troupe_stability_suite", _PATH)
-stability = importlib.util.module_from_spec(_spec)
-sys.modules[_spec.name] = stability  # dataclasses look their module up by name
-_spec.loader.exec_module(stability)
+import stability_cases as stability
 
 # Every case renders images of a few hundred pixels: the whole suite takes seconds, so none is marked slow.
 @pytest.mark.parametrize("name", list(stability.CASES))

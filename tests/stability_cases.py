@@ -4,7 +4,7 @@ Every case builds its scenes in code, renders tiny images and returns a `CaseRes
 out NaN or Inf (target 0; the tracer zeroes such paths and counts them in `nonfinite_paths`) and a named check per
 expected outcome. tests/test_stability.py runs every case; this script runs them all and prints a table.
 
-Usage: python benchmarks/stability.py [CASE ...]
+Usage: .venv/bin/python tests/stability_cases.py [CASE ...] (the suite runs as tests/test_stability.py)
 """
 from __future__ import annotations
 
