@@ -37,6 +37,16 @@ class TroupeError(Exception):
     """A failure to show the user as it is: the message says what went wrong and what to change."""
 
 
+def _check_online_access() -> None:
+    """Blender 4.2+ lets the user forbid add-ons the network (Preferences › System › Allow Online Access, or
+    --offline-mode); the Remote backend then refuses rather than connect. Older Blenders have no such setting."""
+    import bpy
+
+    if not getattr(bpy.app, "online_access", True):
+        raise TroupeError("the Remote backend connects to a cluster over the network, and Blender's online access "
+                          "is off: allow it in Preferences > System > Network, or choose the Local backend")
+
+
 class Cancelled(Exception):
     """The user pressed Esc."""
 
@@ -264,6 +274,7 @@ class Session:
             return self.backend
         self.close()
         if config.kind == "REMOTE":
+            _check_online_access()
             _check_reachable(config.address)
             try:
                 from troupe.backend.engines.ray import RayEngine

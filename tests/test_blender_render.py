@@ -271,9 +271,22 @@ def test_esc_stops_the_render_within_a_second_and_leaves_no_actor_process(tmp_pa
 def test_an_unreachable_backend_is_a_clear_message(tmp_path):
     scene = cornell_box((16, 16))
     troupe_settings(scene, samples=1)
+    bpy.context.preferences.system.use_online_access = True  # the bpy module starts with it off
     scene.troupe.backend = "REMOTE"
     scene.troupe.backend_address = "127.0.0.1:9"  # discard: nothing listens there
     with pytest.raises(RuntimeError, match=r"Troupe: cannot reach the backend at 127\.0\.0\.1:9: Connection refused"):
+        bpy.ops.render.render()
+    assert child_processes() == []
+
+
+def test_the_remote_backend_refuses_when_online_access_is_off(tmp_path):
+    scene = cornell_box((16, 16))
+    troupe_settings(scene, samples=1)
+    bpy.context.preferences.system.use_online_access = False
+    scene.troupe.backend = "REMOTE"
+    scene.troupe.backend_address = "127.0.0.1:9"
+    with pytest.raises(RuntimeError, match=r"Troupe: the Remote backend connects to a cluster over the network, and "
+                                           r"Blender's online access is off"):
         bpy.ops.render.render()
     assert child_processes() == []
 
