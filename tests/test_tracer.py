@@ -313,3 +313,33 @@ def test_the_compiled_tracer_matches_the_numpy_tracers_1024_spp_cornell_box_with
     # The same check catches a 2 % brighter image.
     z_off = (blocks(new.image.astype(np.float64)) * 1.02 - blocks(old)) / np.sqrt(noise_new ** 2 * 1.5 + 1e-12)
     assert (np.abs(z_off) < 4).mean() < 0.9
+
+
+@pytest.mark.slow
+def test_the_kernels_load_from_the_cache_in_a_fresh_process_without_compiling(tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    probe = ("import time; t = time.perf_counter()\n"
+             "from troupe.backend.render import kernel\n"
+             "from troupe.backend.render.tracer import PathTracer\n"
+             "PathTracer.warm()\n"
+             "stats = kernel.trace_unit.stats\n"
+             "print('KERNEL', sum(stats.cache_hits.values()), sum(stats.cache_misses.values()), "
+             "time.perf_counter() - t)\n")
+    env = {**os.environ, "TROUPE_KERNEL_CACHE": str(tmp_path)}
+
+    def run():
+        done = subprocess.run([sys.executable, "-c", probe], env=env, capture_output=True, text=True, timeout=600)
+        assert done.returncode == 0, done.stderr
+        hits, misses, seconds = next(line for line in done.stdout.splitlines() if line.startswith("KERNEL")).split()[1:]
+        return int(hits), int(misses), float(seconds)
+
+    cold, warm = run(), run()
+    assert cold[0] == 0 and cold[1] == 1  # an empty cache: the kernel compiles
+    assert warm[0] == 1 and warm[1] == 0  # a fresh process finds it there and compiles nothing
+    assert warm[2] < cold[2] / 4
+    from troupe.backend.render.jit import source_hash
+
+    assert [p.name for p in tmp_path.iterdir()] == [source_hash()]  # one folder, named by the sources
