@@ -450,8 +450,9 @@ def test_bsdfs_are_reciprocal(name):
     eval_cos = ggx_functions(float(name.split()[1]), f0=0.7)[0] if name.startswith("GGX") else \
         surface_functions(name)[0]
     generator = np.random.default_rng(2)
-    wo = sampling.square_to_cosine_hemisphere(generator.random((5000, 2)))
-    wi = sampling.square_to_cosine_hemisphere(generator.random((5000, 2)))
+    # Unit to double precision: the warp's single-precision trigonometry leaves its directions within 1e-7 of unit.
+    wo = sampling.normalize(sampling.square_to_cosine_hemisphere(generator.random((5000, 2))))
+    wi = sampling.normalize(sampling.square_to_cosine_hemisphere(generator.random((5000, 2))))
     keep = (wo[:, 2] > 1e-3) & (wi[:, 2] > 1e-3)
     wo, wi = wo[keep], wi[keep]
     np.testing.assert_allclose(eval_cos(wo, wi) / wi[:, 2:3], eval_cos(wi, wo) / wo[:, 2:3], rtol=1e-9, atol=1e-12)

@@ -22,6 +22,13 @@ def luminance(rgb: np.ndarray) -> np.ndarray:
     return rgb @ np.array([0.2126, 0.7152, 0.0722])
 
 
+@njit(inline="always")
+def cos_sin(phi):
+    """cos φ and sin φ in single precision, a direction's accuracy (about 1e-7), at half the cost of double's."""
+    angle = np.float32(phi)
+    return float(np.cos(angle)), float(np.sin(angle))
+
+
 @njit
 def disk(u1, u2):
     """Shirley–Chiu concentric map of the unit square to the unit disk."""
@@ -32,30 +39,31 @@ def disk(u1, u2):
         r, phi = a, (np.pi / 4) * (b / a)
     else:
         r, phi = b, np.pi / 2 - (np.pi / 4) * (a / b)
-    return r * np.cos(phi), r * np.sin(phi)
+    c, s = cos_sin(phi)
+    return r * c, r * s
 
 
 @njit(inline="always")
 def cosine_hemisphere(u1, u2):
     """A cosine-weighted direction about +z (Malley's method on the polar map: independent samples gain nothing
     from the concentric map's lower distortion)."""
-    r, phi = np.sqrt(u1), 2.0 * np.pi * u2
-    return r * np.cos(phi), r * np.sin(phi), np.sqrt(max(0.0, 1.0 - u1))
+    r, (c, s) = np.sqrt(u1), cos_sin(2.0 * np.pi * u2)
+    return r * c, r * s, np.sqrt(max(0.0, 1.0 - u1))
 
 
 @njit
 def uniform_sphere(u1, u2):
     z = 1.0 - 2.0 * u1
-    r, phi = np.sqrt(max(0.0, 1.0 - z * z)), 2.0 * np.pi * u2
-    return r * np.cos(phi), r * np.sin(phi), z
+    r, (c, s) = np.sqrt(max(0.0, 1.0 - z * z)), cos_sin(2.0 * np.pi * u2)
+    return r * c, r * s, z
 
 
 @njit
 def uniform_cone(u1, u2, cos_max):
     """A direction within angle acos(cos_max) of +z, uniform in solid angle."""
     z = 1.0 - u1 * (1.0 - cos_max)
-    r, phi = np.sqrt(max(0.0, 1.0 - z * z)), 2.0 * np.pi * u2
-    return r * np.cos(phi), r * np.sin(phi), z
+    r, (c, s) = np.sqrt(max(0.0, 1.0 - z * z)), cos_sin(2.0 * np.pi * u2)
+    return r * c, r * s, z
 
 
 @njit(inline="always")

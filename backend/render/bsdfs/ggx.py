@@ -10,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..jit import njit
+from ..sampling import cos_sin
 
 # Below this alpha the lobe is a near-mirror: sampling still works, but D's peak would overflow the weights.
 MIN_ALPHA = 1e-3
@@ -89,8 +90,8 @@ def visible_normal1(alpha, wox, woy, woz, u1, u2):
     else:
         t1x, t1y = 1.0, 0.0
     t2x, t2y, t2z = vy * 0.0 - vz * t1y, vz * t1x, vx * t1y - vy * t1x  # v × t1, with t1's z = 0
-    r, phi = np.sqrt(u1), 2.0 * np.pi * u2
-    p1, p2 = r * np.cos(phi), r * np.sin(phi)
+    r, (c, s) = np.sqrt(u1), cos_sin(2.0 * np.pi * u2)
+    p1, p2 = r * c, r * s
     s = 0.5 * (1.0 + vz)
     p2 = (1.0 - s) * np.sqrt(max(0.0, 1.0 - p1 * p1)) + s * p2
     p3 = np.sqrt(max(0.0, 1.0 - p1 * p1 - p2 * p2))
