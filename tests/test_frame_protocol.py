@@ -271,3 +271,37 @@ def test_settings_are_bounded_and_a_unit_outside_its_frame_is_rejected_without_t
     troupe.run()
     assert troupe.master.phase == "done", troupe.master.failure
     assert troupe.master.stats["actor-0"]["bad_messages"] == 2
+
+
+def run_with_clock(troupe, now, drop_every_tile=False, limit=200_000):
+    """Steps the troupe; whenever nothing is ready (a message was lost), time passes and the engine ticks."""
+    for _ in range(limit):
+        if troupe.master.phase in ("done", "failed"):
+            return
+        if drop_every_tile:
+            troupe.held = None  # the channel then drops the next TILE too
+        if troupe.ready():
+            troupe.step()
+        else:
+            now[0] += 10.0
+            troupe.master.tick()
+    raise AssertionError("the frame neither finished nor failed")
+
+
+def test_a_lost_tile_is_handed_out_again_after_the_grace_period_and_the_image_is_unchanged():
+    now = [0.0]
+    troupe = Troupe(2, seed=3, hold=M.TILE, clock=lambda: now[0])  # the first TILE to the master is lost
+    troupe.start()
+    run_with_clock(troupe, now)
+    assert troupe.held is not None and troupe.master.phase == "done", troupe.master.failure
+    assert troupe.master.reissued == 1 and troupe.master.retries == 1
+    assert np.array_equal(troupe.master.image().image, render(2, 3).master.image().image)
+
+
+def test_units_that_never_come_back_fail_the_frame_after_the_retries_naming_them():
+    now = [0.0]
+    troupe = Troupe(2, seed=3, hold=M.TILE, clock=lambda: now[0])
+    troupe.start()
+    run_with_clock(troupe, now, drop_every_tile=True)
+    assert troupe.master.phase == "failed" and troupe.master.retries == 3
+    assert "never came back although every actor was idle, after 3 re-issues" in troupe.master.failure

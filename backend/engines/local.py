@@ -439,6 +439,7 @@ class LocalEngine:
         now = time.monotonic()
         if now >= self._next_check:
             self._next_check = now + _LIVENESS_INTERVAL
+            self._master.tick()
             hung = self._master.silent(self.silence_floor)
             for p in self._processes:
                 if p.name in hung and p.exitcode is None:

@@ -358,6 +358,7 @@ class RayEngine:
 
     # --- the master's inbox: the actors' polls, and their health ---
     def _master_inbox(self, timeout: float) -> bytes | None:
+        self._master.tick()
         # The master calls its inbox between two handlers: what the last one sent goes out now.
         while self._unsent:
             self._unsent.pop().flush()

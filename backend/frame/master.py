@@ -41,6 +41,10 @@ SAMPLES_PER_UNIT = 16
 DEFAULT_HOPS = 3
 # An actor that holds work sends a TILE at least once per unit. One silent for longer than this many times the
 # slowest unit of the frame so far, and never less than SILENCE_FLOOR seconds, is taken as hung: a unit's cost
+# A unit whose TILE never came although every live actor has asked to terminate (a RAY, TRANSFER or TILE lost or
+# refused in transport) is handed out again after max(floor, factor × the slowest unit) seconds of that silence,
+# at most MISSING_RETRIES times per frame; then the frame fails, naming the units.
+MISSING_GRACE_FLOOR, MISSING_GRACE_FACTOR, MISSING_RETRIES = 1.0, 4.0, 3
 # varies with the paths' lengths, but not by more than a factor of a few between units of the same size.
 SILENCE_FACTOR = 20.0
 SILENCE_FLOOR = 60.0
@@ -87,6 +91,23 @@ def blocks(units: list[WorkUnit], actors: list[str]) -> dict[str, list[WorkUnit]
     return {a: units[i * len(units) // n:(i + 1) * len(units) // n] for i, a in enumerate(actors)}
 
 
+def spread_over_image(units: list[WorkUnit], actors: int) -> list[WorkUnit]:
+    """`units` with each tile's first sample range first, then each tile's second, ..., when there are at least as
+    many actors as sample ranges per tile: a block then spans a wide band of the image instead of one or two
+    neighbouring tiles, so its cost is near the average and little is left for neighbours to steal. With fewer
+    actors the order is kept: a block holds whole tiles, and the rasterizer (which sums a tile's ranges in
+    order) holds back no tile for long. The order never changes the image."""
+    index: dict[tuple[int, int, int, int], int] = {}
+    ranks = []
+    for u in units:
+        rect = (u.x0, u.y0, u.x1, u.y1)
+        ranks.append(index.get(rect, 0))
+        index[rect] = ranks[-1] + 1
+    if actors < max(index.values(), default=1):
+        return units
+    return [u for _, u in sorted(zip(ranks, units), key=lambda pair: pair[0])]
+
+
 class RenderFailed(RuntimeError):
     """A frame that cannot finish: an actor failed to load the scene or trace a unit, or every actor was lost."""
 
@@ -107,15 +128,15 @@ class Master(Actor):
     def start(self, *, render_id: int, frame: int, actors: list[str], settings: RenderSettings, scene_hash: str,
               scene: dict, units: list[WorkUnit], steal: bool = True, hops: int = DEFAULT_HOPS,
               on_tile: Callable[[TileResult, Rasterizer], None] | None = None,
-              groups: dict[str, str] | None = None) -> None:
+              groups: dict[str, str] | None = None, spread: bool = False) -> None:
         """Begin a frame: SCENE to every actor. `scene` is the SCENE payload's "scene" (inline arrays or a host's
         handle); `groups`, the digest of each of its array groups, lets an actor keep its BVH while the geometry
         is unchanged. `on_tile(tile, rasterizer)` is called for each new tile; `rasterizer.preview()` is the image
-        so far."""
+        so far. `spread`: deal the blocks in `spread_over_image` order."""
         if not actors:
             raise ValueError("a frame needs at least one actor")
         self.render_id, self.frame, self.settings, self.units = render_id, frame, settings, units
-        self.steal, self.hops, self.on_tile = steal, hops, on_tile
+        self.steal, self.hops, self.on_tile, self.spread = steal, hops, on_tile, spread
         self.live = list(actors)
         self.lost: list[str] = []
         self.rasterizer = Rasterizer(settings.width, settings.height, settings.spp, units, settings.features)
@@ -130,6 +151,8 @@ class Master(Actor):
         self.trace_started = self.trace_ended = None
         self.heard: dict[str, float] = {}  # actor -> when the master last heard from it while tracing
         self.slowest_unit = 0.0
+        self.idle_since: float | None = None  # when every live actor had asked to terminate with units missing
+        self.retries = 0
         self.stopped = False
         self.phase = "loading"
         payload = {"render": render_id, "frame": frame, "hash": scene_hash, "settings": settings_to_wire(settings),
@@ -162,6 +185,28 @@ class Master(Actor):
         holders = set(self.holder.values())
         suspects = [a for a in quiet if a in holders] or list(quiet)
         return [max(suspects, key=quiet.get)] if suspects else []
+
+    def tick(self) -> None:
+        """Called by the hosting engine between messages. Re-issues the units whose TILE never came back once
+        every live actor has been idle for the grace period (duplicates of a late TILE are dropped by unit id, so
+        handing a unit out twice changes no pixel); after MISSING_RETRIES re-issues the frame fails."""
+        if self.phase != "tracing" or self.idle_since is None:
+            return
+        if self._clock() - self.idle_since < max(MISSING_GRACE_FLOOR, MISSING_GRACE_FACTOR * self.slowest_unit):
+            return
+        missing = self.rasterizer.missing()
+        if self.retries >= MISSING_RETRIES:
+            return self._fail(f"{len(missing)} work unit(s) never came back although every actor was idle, after "
+                              f"{MISSING_RETRIES} re-issues (units {', '.join(str(u.unit_id) for u in missing[:8])}"
+                              f"{' …' if len(missing) > 8 else ''}): messages are being lost between the actors "
+                              "and the master")
+        self.retries += 1
+        log.warning("master: frame %d: %d unit(s) never came back although every actor is idle; re-issuing them "
+                    "(%d of %d)", self.frame, len(missing), self.retries, MISSING_RETRIES)
+        self.reissued += len(missing)
+        self.round += 1
+        self.idle_since = None
+        self._hand_out(missing)
 
     def image(self) -> FrameImage:
         return self.rasterizer.result()
@@ -196,7 +241,7 @@ class Master(Actor):
 
     def _hand_out(self, units: list[WorkUnit]) -> None:
         # The blocks are sent one unit of each in turn, so that every actor starts at once on a large frame.
-        assigned = blocks(units, self.live)
+        assigned = blocks(spread_over_image(units, len(self.live)) if self.spread else units, self.live)
         for turn in itertools.zip_longest(*([(actor, u) for u in block] for actor, block in assigned.items())):
             for actor, unit in filter(None, turn):
                 self.holder[unit.unit_id] = actor
@@ -205,6 +250,7 @@ class Master(Actor):
 
     def _broadcast_end_of_frame(self) -> None:
         self.asked.clear()
+        self.idle_since = None
         now = self._clock()
         self.heard = {a: now for a in self.live}  # every round gives each actor a fresh silence limit
         payload = {"frame": self.frame, "round": self.round, "steal": self.steal, "hops": self.hops,
@@ -249,7 +295,11 @@ class Master(Actor):
             return
         if not self.rasterizer.complete:
             if not self.lost:
-                return  # a TILE is still on its way (a transport that does not keep one sender's order)
+                # A TILE is still on its way (a transport that does not keep one sender's order), or was lost:
+                # `tick` hands the missing units out again if nothing comes within the grace period.
+                if self.idle_since is None:
+                    self.idle_since = self._clock()
+                return
             missing = self.rasterizer.missing()
             log.warning("master: frame %d: %d units were on lost actors %s; re-issuing them", self.frame,
                         len(missing), ", ".join(self.lost))
