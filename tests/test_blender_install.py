@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib.metadata
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -20,17 +21,18 @@ def blender(numpy: bool, pxr: bool) -> install.BlenderInfo:
 
 
 def names(specs):
-    return sorted(spec.split("=")[0].split(">")[0].split("[")[0] for spec in specs)
+    return sorted(re.split(r"[<>=!~\[]", spec, maxsplit=1)[0] for spec in specs)
 
 
 def test_a_blender_without_numpy_or_pxr_gets_both_with_numpy_pinned_to_troupes_own():
     specs = install.requirements(blender(numpy=False, pxr=False))
     assert f"numpy=={importlib.metadata.version('numpy')}" in specs
-    assert names(specs) == ["OpenEXR", "embreex", "msgpack", "numpy", "tqdm", "usd-core"]
+    assert names(specs) == ["OpenEXR", "embreex", "msgpack", "numba", "numpy", "tqdm", "usd-core"]
 
 
 def test_blenders_bundled_numpy_and_pxr_are_kept_and_ray_comes_only_with_cluster():
-    assert names(install.requirements(blender(numpy=True, pxr=True))) == ["OpenEXR", "embreex", "msgpack", "tqdm"]
+    assert names(install.requirements(blender(numpy=True, pxr=True))) == ["OpenEXR", "embreex", "msgpack", "numba",
+                                                                       "tqdm"]
     with_cluster = install.requirements(blender(numpy=True, pxr=True), cluster=True)
     assert "ray" in names(with_cluster) and "pytest" not in names(with_cluster)
 
