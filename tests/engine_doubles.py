@@ -49,6 +49,11 @@ class PatternTracer:
         self.delay = float(os.environ.get("TROUPE_TEST_DELAY", "0.002"))
         self.slow_factor = float(os.environ.get("TROUPE_TEST_SLOW_FACTOR", "1"))
 
+    @classmethod
+    def warm(cls) -> None:
+        """As PathTracer.warm: the compiled sampler is loaded as the worker starts, not in its first unit."""
+        rng.uniform(rng.path_keys(0, 0, np.zeros(1, np.int64), np.zeros(1, np.int64)), 0)
+
     def trace(self, unit: WorkUnit) -> TileResult:
         t0 = time.perf_counter()
         slow = unit.y0 < self.settings.height / 3
