@@ -263,44 +263,17 @@ def _look_at_matrix(camera: CornellCamera):
     return look_at_matrix(camera.origin, camera.target, camera.up)
 
 
-def _build_cycles_scene(bpy, resolution: int, xml: Path):
-    shapes, camera = read_cornell(xml)
-    bpy.ops.wm.read_factory_settings(use_empty=True)
-    scene = bpy.context.scene
+def cycles_settings(bpy, scene, width: int, height: int) -> None:
+    """Everything of a Cycles scene that is not its content, matched to Mitsuba's meaning: the image size, a
+    linear float EXR, CPU, no adaptive sampling, no denoising, a one-pixel box filter, and none of Cycles'
+    approximations. The paper scenes' anchors (scene_anchors.py) share it."""
     # Mitsuba's RGB is linear with the sRGB (Rec.709) primaries; so must Cycles' scene-linear space be.
     if bpy.data.colorspace.working_space != "Linear Rec.709":
         raise RuntimeError(f"Blender's working colour space is {bpy.data.colorspace.working_space!r}, "
                            "not 'Linear Rec.709'")
-
-    for shape in shapes:
-        mesh = bpy.data.meshes.new(shape.name)
-        mesh.from_pydata(shape.vertices.tolist(), [], shape.faces)  # flat-shaded, OBJ winding kept
-        mesh.validate()
-        mesh.materials.append(_cycles_material(bpy, shape))
-        scene.collection.objects.link(bpy.data.objects.new(shape.name, mesh))
-
-    if camera.fov_axis != "smaller":
-        raise ValueError(f"{xml}: fov_axis {camera.fov_axis!r} is not supported")
-    camera_data = bpy.data.cameras.new("camera")
-    camera_data.lens_unit = "FOV"
-    # Blender's angle spans the larger image axis ("AUTO" fit); for a square image that is also the smaller one.
-    camera_data.sensor_fit = "AUTO"
-    camera_data.angle = math.radians(camera.fov_degrees)
-    camera_data.clip_start, camera_data.clip_end = camera.near, camera.far
-    camera_object = bpy.data.objects.new("camera", camera_data)
-    from mathutils import Matrix
-
-    camera_object.matrix_world = Matrix(_look_at_matrix(camera).tolist())
-    scene.collection.objects.link(camera_object)
-    scene.camera = camera_object
-
-    world = bpy.data.worlds.new("black")  # Mitsuba has no environment: escaping paths carry nothing
-    world.node_tree.nodes["Background"].inputs["Strength"].default_value = 0.0
-    scene.world = world
-
     render = scene.render
     render.engine = "CYCLES"
-    render.resolution_x = render.resolution_y = resolution
+    render.resolution_x, render.resolution_y = width, height
     render.resolution_percentage = 100
     render.film_transparent = False
     render.use_persistent_data = False
@@ -334,6 +307,38 @@ def _build_cycles_scene(bpy, resolution: int, xml: Path):
     cycles.time_limit = 0.0
     cycles.use_animated_seed = False
     scene.view_layers[0].cycles.denoising_store_passes = False
+
+
+def _build_cycles_scene(bpy, resolution: int, xml: Path):
+    shapes, camera = read_cornell(xml)
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    scene = bpy.context.scene
+    for shape in shapes:
+        mesh = bpy.data.meshes.new(shape.name)
+        mesh.from_pydata(shape.vertices.tolist(), [], shape.faces)  # flat-shaded, OBJ winding kept
+        mesh.validate()
+        mesh.materials.append(_cycles_material(bpy, shape))
+        scene.collection.objects.link(bpy.data.objects.new(shape.name, mesh))
+
+    if camera.fov_axis != "smaller":
+        raise ValueError(f"{xml}: fov_axis {camera.fov_axis!r} is not supported")
+    camera_data = bpy.data.cameras.new("camera")
+    camera_data.lens_unit = "FOV"
+    # Blender's angle spans the larger image axis ("AUTO" fit); for a square image that is also the smaller one.
+    camera_data.sensor_fit = "AUTO"
+    camera_data.angle = math.radians(camera.fov_degrees)
+    camera_data.clip_start, camera_data.clip_end = camera.near, camera.far
+    camera_object = bpy.data.objects.new("camera", camera_data)
+    from mathutils import Matrix
+
+    camera_object.matrix_world = Matrix(_look_at_matrix(camera).tolist())
+    scene.collection.objects.link(camera_object)
+    scene.camera = camera_object
+
+    world = bpy.data.worlds.new("black")  # Mitsuba has no environment: escaping paths carry nothing
+    world.node_tree.nodes["Background"].inputs["Strength"].default_value = 0.0
+    scene.world = world
+    cycles_settings(bpy, scene, resolution, resolution)
     return scene
 
 
@@ -361,12 +366,21 @@ def render_cycles(spp: int, max_depth: int, resolution: int = 256, seed: int = 0
     it only changes how the emitter's triangles are chosen for light samples, which is unbiased. max_depth 1 (only
     emitters seen directly) has no Cycles equivalent and raises.
     """
-    import tempfile
-
     import bpy
 
-    bounces = cycles_max_bounces(max_depth)
     scene = _build_cycles_scene(bpy, resolution, Path(xml))
+    image, seconds = render_cycles_scene(bpy, scene, spp, max_depth, seed, threads, timings)
+    return image, seconds, resolution * resolution * spp
+
+
+def render_cycles_scene(bpy, scene, spp: int, max_depth: int, seed: int = 0, threads: int | None = None,
+                        timings: dict | None = None, warm_up: bool = True) -> tuple[np.ndarray, float]:
+    """Render a built Cycles scene: `(image, seconds)` of `bpy.ops.render.render` alone, after a 1-spp warm-up
+    render unless `warm_up` is False (a scene rendered before). The path length, seed and threads are set here;
+    everything else by `cycles_settings`. `timings` receives `cpu_seconds`."""
+    import tempfile
+
+    bounces = cycles_max_bounces(max_depth)
     cycles = scene.cycles
     # Every per-kind cap equals the total, so only the total limits a path, as Mitsuba's max_depth does.
     cycles.max_bounces = cycles.diffuse_bounces = cycles.glossy_bounces = bounces
@@ -376,8 +390,9 @@ def render_cycles(spp: int, max_depth: int, resolution: int = 256, seed: int = 0
     if threads is not None:
         scene.render.threads = threads
 
-    cycles.samples = 1
-    bpy.ops.render.render(write_still=False)
+    if warm_up:
+        cycles.samples = 1
+        bpy.ops.render.render(write_still=False)
     cycles.samples = spp
     with Stopwatch() as watch:
         bpy.ops.render.render(write_still=False)
@@ -388,7 +403,7 @@ def render_cycles(spp: int, max_depth: int, resolution: int = 256, seed: int = 0
         path = Path(folder) / "cycles.exr"
         bpy.data.images["Render Result"].save_render(str(path), scene=scene)
         image = read_exr(path)
-    return image, watch.seconds, resolution * resolution * spp
+    return image, watch.seconds
 
 
 # --- Command: render one anchor in this process ----------------------------------------------------------------------
