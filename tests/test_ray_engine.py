@@ -24,8 +24,8 @@ from troupe.backend.engines.ray import (RayEngine, VersionMismatch, check_versio
 from troupe.backend.render.work import RenderSettings  # noqa: E402
 
 TESTS = Path(__file__).resolve().parent
-SETTINGS = RenderSettings(64, 64, spp=8, max_depth=6, seed=5, features=True)
-# 512 small units: every actor still holds many of them when it is killed a few tiles into the frame.
+# Enough units (2048) that a victim still holds some when the first tile is in: a compiled unit takes well under 1 ms.
+SETTINGS = RenderSettings(64, 64, spp=32, max_depth=6, seed=5, features=True)
 UNITS = {"tile": 8, "samples_per_unit": 1}
 N_UNITS = len(plan_frame(SETTINGS, 0, **UNITS))
 # The test doubles live in tests/, which the cluster's worker processes only see through their runtime env.
@@ -163,12 +163,12 @@ def test_an_actor_killed_mid_frame_is_replaced_and_the_image_is_identical(cluste
         engine.start()
         tiles = []
 
-        def kill_after_three(tile, rasterizer):
+        def kill_at_the_first_tile(tile, rasterizer):  # at once, for the reason in the frozen actor's test
             tiles.append(tile.unit.unit_id)
-            if len(tiles) == 3:
+            if len(tiles) == 1:
                 ray.kill(engine.handle("actor-1"))
 
-        result = engine.render(cornell, SETTINGS, on_tile=kill_after_three, **UNITS)
+        result = engine.render(cornell, SETTINGS, on_tile=kill_at_the_first_tile, **UNITS)
         _check_survived(result, "actor-1", tiles, local_image)
         again = engine.render(cornell, SETTINGS, **UNITS)  # a whole troupe again
         assert again.lost == [] and engine.actors == 3
@@ -187,16 +187,16 @@ def test_a_node_removed_mid_frame_loses_only_its_actor(cluster, cornell, local_i
             victim, where = next((n, w) for n, w in engine.placement().items() if w["node"] == extra.node_id)
             tiles = []
 
-            def remove_after_three(tile, rasterizer):
+            def remove_at_the_first_tile(tile, rasterizer):  # at once, as in the frozen actor's test
                 tiles.append(tile.unit.unit_id)
-                if len(tiles) == 3:
+                if len(tiles) == 1:
                     # A host that goes away takes its processes with it at once. Removing the node only kills its
                     # raylet, and the worker would go on tracing, and could finish its units, until it noticed.
                     os.kill(where["pid"], signal.SIGSTOP)
                     cluster.remove_node(extra, allow_graceful=False)
 
             t0 = time.monotonic()
-            result = engine.render(cornell, SETTINGS, on_tile=remove_after_three, **UNITS)
+            result = engine.render(cornell, SETTINGS, on_tile=remove_at_the_first_tile, **UNITS)
             assert time.monotonic() - t0 < 30
     finally:
         if extra in cluster.worker_nodes:
@@ -213,13 +213,15 @@ def test_a_frozen_actor_is_detected_by_its_heartbeat(cluster, cornell, local_ima
         pid = engine.placement()["actor-2"]["pid"]
         tiles = []
 
-        def freeze_after_three(tile, rasterizer):
+        def freeze_at_the_first_tile(tile, rasterizer):
+            # At once: the compiled tracer traces a 64-path unit in well under a millisecond, so a victim frozen
+            # later may already have sent every tile it was given, leaving nothing to re-issue.
             tiles.append(tile.unit.unit_id)
-            if len(tiles) == 3:
+            if len(tiles) == 1:
                 os.kill(pid, signal.SIGSTOP)
 
         try:
-            result = engine.render(cornell, SETTINGS, on_tile=freeze_after_three, **UNITS)
+            result = engine.render(cornell, SETTINGS, on_tile=freeze_at_the_first_tile, **UNITS)
         finally:
             _end(pid)
     _check_survived(result, "actor-2", tiles, local_image)
@@ -235,7 +237,7 @@ def test_a_hung_actor_is_detected_as_stalled(cluster, tmp_path):
         tiles = []
         result = engine.render(tiny_scene(), settings, on_tile=lambda t, _: tiles.append(t.unit.unit_id), **UNITS)
     assert len(result.lost) == 1 and result.reissued > 0
-    assert len(tiles) == len(set(tiles)) == N_UNITS
+    assert len(tiles) == len(set(tiles)) == len(plan_frame(settings, 0, **UNITS))
     assert np.array_equal(result.image, reference.image)
 
 
