@@ -298,14 +298,15 @@ def plot(out: Path, inputs: list[Path], stealing_only: bool = False) -> None:
     scenes = sorted({run["scene"] for run in runs}, key=[run["scene"] for run in runs].index)
     fig, axes = plt.subplots(1, len(scenes), figsize=(5 * len(scenes), 4), sharey=True, squeeze=False)
     for ax, scene in zip(axes[0], scenes):
-        for run in (r for r in runs if r["scene"] == scene):
+        for colour, run in enumerate(r for r in runs if r["scene"] == scene):
             for steal in (True,) if stealing_only else (True, False):
                 rows = sorted((r for r in run["rows"] if r["steal"] == steal and "straggler" not in r),
                               key=lambda r: r["actors"])
                 if rows:
-                    ax.plot([r["actors"] for r in rows], [r["efficiency"] for r in rows],
+                    label = run.get("label") or f"{run['spp']} spp"
+                    ax.plot([r["actors"] for r in rows], [r["efficiency"] for r in rows], color=f"C{colour}",
                             marker="o" if steal else "x", linestyle="-" if steal else "--",
-                            label=f"{run.get('label') or run['spp']} spp{'' if steal else ', no steal'}")
+                            label=label if steal else f"{label}, no stealing")
         ax.set_xscale("log", base=2)
         ax.set_ylim(0, 1.05)
         ax.axhline(0.95, color="grey", linewidth=0.5)

@@ -81,10 +81,6 @@ class UnitCosts:
         self._rects: dict[tuple[int, int, int, int], float] = {}
 
     @classmethod
-    def uniform(cls, width: int, height: int, seconds_per_path: float, per_unit: float = 0.0) -> UnitCosts:
-        return cls(np.full((height, width), seconds_per_path), per_unit)
-
-    @classmethod
     def from_records(cls, records: Iterable[tuple[WorkUnit, float]], width: int, height: int,
                      per_unit: float = 0.0) -> UnitCosts:
         """The map from (unit, seconds) pairs of a render that covered every pixel: each unit's cost less
@@ -115,10 +111,6 @@ class UnitCosts:
         if per_sample is None:
             per_sample = self._rects[rect] = float(self.per_sample[unit.y0:unit.y1, unit.x0:unit.x1].sum())
         return self.per_unit + per_sample * unit.samples
-
-    def frame_seconds(self, spp: int) -> float:
-        """The tracing in a frame of `spp` samples, without the per-unit part."""
-        return float(self.per_sample.sum()) * spp
 
 
 @dataclass(frozen=True)

@@ -39,7 +39,6 @@ class Network:
 
 
 LAN = Network.of(50.0, 10.0)
-WAN = Network.of(20_000.0, 0.1)
 
 
 class EventQueue:
