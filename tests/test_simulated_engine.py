@@ -16,7 +16,8 @@ from troupe.backend.engines.local import LocalEngine
 from troupe.backend.engines.simulated import SimulatedEngine, ring_of, scene_arrivals
 from troupe.backend.engines.simulated_costs import (NO_COSTS, Calibration, LinearCost, MessageCosts, SetupCosts,
                                                     UnitCosts)
-from troupe.backend.engines.simulated_events import EventQueue, Host, Links, Network, NetworkChannel
+from troupe.backend.engines.simulated_events import EventQueue, Host, Links, Network, NetworkChannel, message_type
+from troupe.protocol import MessageType
 from troupe.backend.frame.master import RenderFailed, blocks, plan_frame, spread_over_image
 from troupe.backend.render.work import RenderSettings, WorkUnit
 
@@ -272,3 +273,20 @@ def test_a_spread_frame_balances_without_stealing_and_gives_the_same_image():
         spread = engine.render(tiny_scene(), SETTINGS, steal=False, **UNITS)
     assert np.array_equal(spread.image, plain.image) and np.array_equal(spread.even, plain.even)
     assert spread.trace_seconds < 0.6 * plain.trace_seconds
+
+
+def test_a_tile_lost_on_the_way_is_handed_out_again_after_the_masters_grace_period(local_two_actors, monkeypatch):
+    lost = []
+    carry = Links.carry
+
+    def lose_the_first_tile(self, sender, receiver, data, depart):
+        if receiver.name == "master" and message_type(data) == MessageType.TILE and not lost:
+            lost.append(depart)
+            return
+        carry(self, sender, receiver, data, depart)
+
+    monkeypatch.setattr(Links, "carry", lose_the_first_tile)
+    result = SimulatedEngine(2, calibration(), network=INSTANT, tracer=PATTERN).render(tiny_scene(), SETTINGS,
+                                                                                        **UNITS)
+    assert lost and result.reissued == 1
+    assert np.array_equal(result.image, local_two_actors[True][0].image)

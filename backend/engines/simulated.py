@@ -26,7 +26,8 @@ from typing import Callable
 
 from troupe.protocol import Message, MessageType, encode
 
-from ..frame.master import DEFAULT_HOPS, SAMPLES_PER_UNIT, TILE_SIZE, Master, RenderFailed, frame_units
+from ..frame.master import (DEFAULT_HOPS, MISSING_GRACE_FACTOR, MISSING_GRACE_FLOOR, SAMPLES_PER_UNIT, TILE_SIZE,
+                            Master, RenderFailed, frame_units)
 from ..frame.payloads import scene_digest
 from ..frame.rasterizer import Rasterizer
 from ..frame.rendering_actor import RenderingActor, neighbour_table
@@ -178,13 +179,29 @@ class SimulatedEngine:
                      scene_hash=digest, scene={"digest": digest}, units=units, steal=steal, hops=self.hops,
                      on_tile=on_tile, spread=self.spread)
         while master.phase not in ("done", "failed"):
-            if not events.run_next():
+            if not events.run_next() and not self._tick_when_idle(master):
                 raise RenderFailed(f"frame {frame}: the simulation ran out of events in phase {master.phase}")
         if master.failure is not None:
             if master.callback_error is not None:
                 raise master.callback_error
             raise RenderFailed(f"frame {frame} failed: {master.failure}")
         return self._result(master, settings, time.perf_counter() - wall)
+
+    def _tick_when_idle(self, master: Master) -> bool:
+        """Nothing is left to happen but the master's wait for missing units: tick it, as the other engines do
+        between messages, once its grace period is over. False when it is not waiting."""
+        if master.phase != "tracing" or master.idle_since is None:
+            return False
+        host = self._hosts["master"]
+        grace = max(MISSING_GRACE_FLOOR, MISSING_GRACE_FACTOR * master.slowest_unit)
+
+        def tick() -> None:
+            host.t = max(host.t, self._events.now)
+            self._events.running = host
+            master.tick()
+
+        self._events.at(max(self._events.now, master.idle_since + grace), tick)
+        return True
 
     def _build_troupe(self, scene: SceneData, settings: RenderSettings) -> Master:
         events, names = self._events, self.names()
