@@ -4,7 +4,7 @@
         [--resolution 640x480] [--latency-us 50] [--bandwidth-gbps 10] [--straggler 4 [--straggler-at 0.5]]
         [--no-steal]
         [--topology auto|ring|torus|N] [--hops 3] [--tile 32] [--samples-per-unit 16]
-        [--scene-distribution master|tree] [--spread] [--calibration FILE] [--no-ray-validation] [--no-validation]
+        [--scene-distribution master|tree] [--no-spread] [--calibration FILE] [--no-ray-validation] [--no-validation]
     .venv/bin/python benchmarks/scale.py --plot OUT.png --from A.json B.json ... [--stealing-only]
 
 1. Calibration, on this machine: the scene (by name, `troupe.scenes.catalog.scene_path`) is rendered on the local
@@ -277,7 +277,7 @@ def print_tables(name: str, rows: list[dict], args) -> None:
             continue
         print(f"\n{name}, {args.width}×{args.height}, {args.spp} spp, stealing {'on' if steal else 'off'}, "
               f"{network}{slower}; units {args.tile}²×{args.samples_per_unit}"
-              f"{', spread' if args.spread else ''}\n")
+              f"{'' if args.spread else ', not spread'}\n")
         print("| r | T (s) | S | e | set-up (s) | master busy | " + " | ".join(LOSSES) + " |")
         print("|---:|---:|---:|---:|---:|---:|" + "---:|" * len(LOSSES))
         for r in chosen:
@@ -336,8 +336,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--tile", type=int, default=TILE_SIZE)
     parser.add_argument("--samples-per-unit", type=int, default=SAMPLES_PER_UNIT)
     parser.add_argument("--scene-distribution", choices=("master", "tree"), default="master")
-    parser.add_argument("--spread", action="store_true", help="the master deals units sample range first "
-                                                                  "(Master.start(spread=True))")
+    parser.add_argument("--no-spread", dest="spread", action="store_false",
+                        help="the master deals units in plan order (Master.start(spread=False)), not spread")
     parser.add_argument("--calibration-spp", type=int, default=SAMPLES_PER_UNIT)
     parser.add_argument("--validation-spp", type=int, default=SAMPLES_PER_UNIT)
     parser.add_argument("--validation-big-units", type=int, default=64,

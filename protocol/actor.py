@@ -5,7 +5,10 @@ calls `event_loop`; the same actor runs unchanged on any engine.
 """
 from __future__ import annotations
 
+import heapq
+import itertools
 import logging
+import time
 import traceback
 from collections import Counter
 from typing import Callable, Protocol, runtime_checkable
@@ -85,7 +88,8 @@ class Actor:
             names.update(own)
         cls._handler_names = names
 
-    def __init__(self, name: str, channels: dict[str, Channel], inbox: Callable[[float], bytes | None]) -> None:
+    def __init__(self, name: str, channels: dict[str, Channel], inbox: Callable[[float], bytes | None], *,
+                 clock: Callable[[], float] = time.monotonic) -> None:
         for reserved in RESERVED_CHANNELS:
             if reserved in channels:
                 raise ValueError(f"{name}: the channel name {reserved!r} is reserved; the actor provides it")
@@ -96,6 +100,9 @@ class Actor:
         self.counters: Counter[str] = Counter()
         self.stopped = False
         self._inbox = inbox
+        self._clock = clock
+        self._timers: list[tuple[float, int, bytes]] = []  # (due, order, wire bytes) of send_later's messages
+        self._timer_order = itertools.count()
         self._seq = 0
         self._handling: Message | None = None
         self._handlers = {t: getattr(self, n) for t, n in type(self)._handler_names.items()}
@@ -114,18 +121,36 @@ class Actor:
         target.send_bytes(data)
         self.counters[f"sent.{msg.type.name}"] += 1
 
+    def send_later(self, delay: float, type: MessageType, payload: object = None) -> None:
+        """Send a message to this actor itself once `delay` seconds have passed on its clock (a retry after a
+        back-off). It is encoded now, and queued by the first `receive` at or after its time."""
+        self._seq += 1
+        data = encode(Message(type, self.name, payload, self._seq))
+        heapq.heappush(self._timers, (self._clock() + delay, next(self._timer_order), data))
+
+    @property
+    def next_timer(self) -> float | None:
+        """When the earliest `send_later` message is due, on the actor's clock; None when none waits."""
+        return self._timers[0][0] if self._timers else None
+
     def receive(self, timeout: float = 0.0) -> int:
-        """Drain the inbox into the mailbox, waiting up to `timeout` seconds for the first message.
+        """Drain the inbox into the mailbox, waiting up to `timeout` seconds for the first message (no longer
+        than until the next `send_later` message is due), then queue the `send_later` messages that are due.
 
         A message that does not decode is logged and counted in counters["bad_messages"]; the actor carries on.
         Returns how many messages were queued. An error of the inbox itself (a closed transport) propagates: it is
         the host's to handle.
         """
         queued = 0
+        if self._timers:
+            timeout = min(timeout, max(0.0, self._timers[0][0] - self._clock()))
         data = self._inbox(timeout)
         while data is not None:
             queued += self._accept(data)
             data = self._inbox(0.0)
+        now = self._clock() if self._timers else 0.0
+        while self._timers and self._timers[0][0] <= now:
+            queued += self._accept(heapq.heappop(self._timers)[2])
         return queued
 
     def event_loop(self, counter: int | None = None, idle_timeout: float = 0.05) -> None:

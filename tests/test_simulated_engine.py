@@ -70,7 +70,7 @@ def local_two_actors():
 
 def simulate(actors, steal=True, cal=None, network=INSTANT, **options):
     with SimulatedEngine(actors, cal or calibration(), network=network, tracer=PATTERN,
-                         **{k: options.pop(k) for k in ("speeds", "topology") if k in options}) as engine:
+                         **{k: options.pop(k) for k in ("speeds", "topology", "spread") if k in options}) as engine:
         result = engine.render(tiny_scene(), SETTINGS, steal=steal, **UNITS, **options)
     first = min(result.traced_by)
     return result, {u - first: a for u, a in result.traced_by.items()}
@@ -268,9 +268,8 @@ def test_spread_deals_sample_ranges_first_only_with_as_many_actors_as_ranges():
 
 def test_a_spread_frame_balances_without_stealing_and_gives_the_same_image():
     cal = calibration(slow_top=8.0)
-    plain, traced = simulate(4, steal=False, cal=cal)
-    with SimulatedEngine(4, cal, network=INSTANT, tracer=PATTERN, spread=True) as engine:
-        spread = engine.render(tiny_scene(), SETTINGS, steal=False, **UNITS)
+    plain, traced = simulate(4, steal=False, cal=cal, spread=False)
+    spread, _ = simulate(4, steal=False, cal=cal)
     assert np.array_equal(spread.image, plain.image) and np.array_equal(spread.even, plain.even)
     assert spread.trace_seconds < 0.6 * plain.trace_seconds
 

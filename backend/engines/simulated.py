@@ -114,7 +114,7 @@ class SimulatedEngine:
     def __init__(self, actors: int, calibration: Calibration, *, network: Network = LAN,
                  speeds: dict[str, float] | None = None, topology: str | int = "auto", hops: int = DEFAULT_HOPS,
                  tracer: str | None = None, recorded: dict[TileKey, TileResult] | None = None,
-                 scene_distribution: str = "master", loss_detection: float = 1.0, spread: bool = False):
+                 scene_distribution: str = "master", loss_detection: float = 1.0, spread: bool = True):
         if actors < 1:
             raise ValueError(f"actors must be at least 1, not {actors}")
         if scene_distribution not in SCENE_DISTRIBUTIONS:
@@ -178,20 +178,22 @@ class SimulatedEngine:
         master.start(render_id=self._renders, frame=frame, actors=self.names(), settings=settings,
                      scene_hash=digest, scene={"digest": digest}, units=units, steal=steal, hops=self.hops,
                      on_tile=on_tile, spread=self.spread)
+        ticking = None
         while master.phase not in ("done", "failed"):
-            if not events.run_next() and not self._tick_when_idle(master):
+            if not events.run_next():
                 raise RenderFailed(f"frame {frame}: the simulation ran out of events in phase {master.phase}")
+            if master.idle_since is not None and master.idle_since != ticking:
+                ticking = master.idle_since
+                self._tick_after_grace(master)
         if master.failure is not None:
             if master.callback_error is not None:
                 raise master.callback_error
             raise RenderFailed(f"frame {frame} failed: {master.failure}")
         return self._result(master, settings, time.perf_counter() - wall)
 
-    def _tick_when_idle(self, master: Master) -> bool:
-        """Nothing is left to happen but the master's wait for missing units: tick it, as the other engines do
-        between messages, once its grace period is over. False when it is not waiting."""
-        if master.phase != "tracing" or master.idle_since is None:
-            return False
+    def _tick_after_grace(self, master: Master) -> None:
+        """Every actor has asked to terminate with units missing: tick the master, as the other engines do between
+        messages, once its grace period is over (it re-issues them if no TILE came meanwhile)."""
         host = self._hosts["master"]
         grace = max(MISSING_GRACE_FLOOR, MISSING_GRACE_FACTOR * master.slowest_unit)
 
@@ -201,7 +203,6 @@ class SimulatedEngine:
             master.tick()
 
         self._events.at(max(self._events.now, master.idle_since + grace), tick)
-        return True
 
     def _build_troupe(self, scene: SceneData, settings: RenderSettings) -> Master:
         events, names = self._events, self.names()

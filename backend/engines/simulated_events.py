@@ -91,6 +91,7 @@ class Host:
         self.last_tile: float | None = None  # when this host's last TILE left
         self.real_seconds = 0.0
         self._stepping = False
+        self._timer_wake: float | None = None
 
     def clock(self) -> float:
         return self.t
@@ -132,6 +133,11 @@ class Host:
         self.real_seconds += time.perf_counter() - started
         if self.arrived or len(self.actor.mailbox):
             self._wake()
+        due = self.actor.next_timer
+        if due is not None and due != self._timer_wake:
+            # A message the actor sends itself later (a thief's retry): the host steps again when it is due.
+            self._timer_wake = due
+            self.events.at(max(due, self.events.now), self.step)
 
     def kill(self) -> None:
         self.alive = False

@@ -39,12 +39,12 @@ M = MessageType
 TILE_SIZE = 32
 SAMPLES_PER_UNIT = 16
 DEFAULT_HOPS = 3
+# A unit whose TILE never came although every live actor has asked to terminate (a RAY, TRANSFER or TILE lost or
+# refused in transport) is handed out again after max(floor, factor × the slowest unit) seconds in which no TILE
+# came, at most MISSING_RETRIES times per frame; then the frame fails, naming the units.
+MISSING_GRACE_FLOOR, MISSING_GRACE_FACTOR, MISSING_RETRIES = 1.0, 4.0, 3
 # An actor that holds work sends a TILE at least once per unit. One silent for longer than this many times the
 # slowest unit of the frame so far, and never less than SILENCE_FLOOR seconds, is taken as hung: a unit's cost
-# A unit whose TILE never came although every live actor has asked to terminate (a RAY, TRANSFER or TILE lost or
-# refused in transport) is handed out again after max(floor, factor × the slowest unit) seconds of that silence,
-# at most MISSING_RETRIES times per frame; then the frame fails, naming the units.
-MISSING_GRACE_FLOOR, MISSING_GRACE_FACTOR, MISSING_RETRIES = 1.0, 4.0, 3
 # varies with the paths' lengths, but not by more than a factor of a few between units of the same size.
 SILENCE_FACTOR = 20.0
 SILENCE_FLOOR = 60.0
@@ -121,18 +121,18 @@ class Master(Actor):
 
     def __init__(self, channels: dict, inbox: Callable[[float], bytes | None], *, name: str = "master",
                  clock: Callable[[], float] = time.perf_counter):
-        super().__init__(name, channels, inbox)
-        self._clock = clock
+        super().__init__(name, channels, inbox, clock=clock)
         self.phase = "idle"
 
     def start(self, *, render_id: int, frame: int, actors: list[str], settings: RenderSettings, scene_hash: str,
               scene: dict, units: list[WorkUnit], steal: bool = True, hops: int = DEFAULT_HOPS,
               on_tile: Callable[[TileResult, Rasterizer], None] | None = None,
-              groups: dict[str, str] | None = None, spread: bool = False) -> None:
+              groups: dict[str, str] | None = None, spread: bool = True) -> None:
         """Begin a frame: SCENE to every actor. `scene` is the SCENE payload's "scene" (inline arrays or a host's
         handle); `groups`, the digest of each of its array groups, lets an actor keep its BVH while the geometry
         is unchanged. `on_tile(tile, rasterizer)` is called for each new tile; `rasterizer.preview()` is the image
-        so far. `spread`: deal the blocks in `spread_over_image` order."""
+        so far. `spread`: deal the blocks in `spread_over_image` order (False: in plan order, for the study of
+        what spreading gains)."""
         if not actors:
             raise ValueError("a frame needs at least one actor")
         self.render_id, self.frame, self.settings, self.units = render_id, frame, settings, units
@@ -273,6 +273,10 @@ class Master(Actor):
             self.duplicates += 1
             return
         self.holder.pop(tile.unit.unit_id, None)
+        if self.idle_since is not None:
+            # Every actor has asked to terminate, yet tiles still come: one that asked has stolen work since.
+            # Missing units are re-issued only after a grace period in which none came.
+            self.idle_since = self._clock()
         if self.on_tile is not None:
             try:
                 self.on_tile(tile, self.rasterizer)

@@ -7,6 +7,7 @@ stealing, any re-issued unit; so are the denoising features' images (albedo, nor
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -36,89 +37,101 @@ class FrameImage:
         return float(np.sqrt(variance) / mean) if mean > 0 else float("nan")
 
 
+class _TileSums:
+    """One tile rectangle's ordered sums: the starts of its sample ranges in ascending order, the sums of the ranges
+    added so far (even, odd and, with features, albedo and normal; float64, one contiguous block per tile, so that
+    a tile is added in microseconds: this bounds how many tiles a second one master takes in), and the ranges that
+    arrived before one ahead of them."""
+
+    __slots__ = ("starts", "next", "samples", "sums", "waiting")
+
+    def __init__(self, starts: list[int], height: int, width: int, layers: int):
+        self.starts = sorted(starts)
+        self.next = 0  # index of the next sample range to add
+        self.samples = 0  # samples included in `sums`
+        self.sums = np.zeros((layers, height, width, 3), np.float64)
+        self.waiting: dict[int, tuple[int, list[np.ndarray]]] = {}  # s0 -> (samples, layers)
+
+
 class Rasterizer:
     """Collects the tiles of one frame's units. `add` drops duplicates and units outside the frame."""
 
     def __init__(self, width: int, height: int, spp: int, units: list[WorkUnit], features: bool = False):
         """`features`: sum the tiles' denoising features too (a tile without them counts as zero)."""
         self.width, self.height, self.spp = width, height, spp
-        self._acc = np.zeros((2, height, width, 3), np.float64)  # even, odd: the ordered, finished sums
-        # albedo, normal: summed in the same order
-        self._features = np.zeros((2, height, width, 3), np.float64) if features else None
-        self._done = np.zeros((height, width), np.int64)  # samples included in _acc, per pixel
-        self._rects: dict[tuple[int, int, int, int], list[int]] = {}  # rectangle -> its s0 values, ascending
-        self._unit_rect: dict[int, WorkUnit] = {}
+        self.features = features
+        starts: dict[tuple[int, int, int, int], list[int]] = {}
         for unit in units:
-            rect = (unit.x0, unit.y0, unit.x1, unit.y1)
-            self._rects.setdefault(rect, []).append(unit.s0)
-            self._unit_rect[unit.unit_id] = unit
-        for starts in self._rects.values():
-            starts.sort()
-        self._next = {rect: 0 for rect in self._rects}  # index of the next sample range to add
-        self._waiting: dict[tuple, dict[int, TileResult]] = {rect: {} for rect in self._rects}
+            starts.setdefault((unit.x0, unit.y0, unit.x1, unit.y1), []).append(unit.s0)
+        layers = 4 if features else 2
+        self._tiles = {rect: _TileSums(s0s, rect[3] - rect[1], rect[2] - rect[0], layers)
+                       for rect, s0s in starts.items()}
+        self._issued = {u.unit_id: (u, self._tiles[(u.x0, u.y0, u.x1, u.y1)]) for u in units}
         self._received: set[int] = set()
         self.nonfinite = 0  # non-finite radiance values zeroed, a tracer bug made visible in the statistics
 
     @property
     def complete(self) -> bool:
-        return len(self._received) == len(self._unit_rect)
+        return len(self._received) == len(self._issued)
 
     def missing(self) -> list[WorkUnit]:
-        return [u for uid, u in self._unit_rect.items() if uid not in self._received]
+        return [unit for uid, (unit, _) in self._issued.items() if uid not in self._received]
 
     def add(self, tile: TileResult) -> bool:
         """Include a tile; False (and nothing changes) for a duplicate or a unit this frame never issued."""
-        unit = self._unit_rect.get(tile.unit.unit_id)
-        if unit is None or unit != tile.unit or unit.unit_id in self._received:
+        unit = tile.unit
+        issued = self._issued.get(unit.unit_id)
+        if issued is None or unit.unit_id in self._received or issued[0] != unit:
             return False
         self._received.add(unit.unit_id)
-        even, odd = self._finite(tile.even), self._finite(tile.odd)
-        rect = (unit.x0, unit.y0, unit.x1, unit.y1)
-        kept = TileResult(unit, even, odd)
-        if self._features is not None:
-            kept.albedo, kept.normal = (np.zeros_like(even) if v is None else self._finite(v)
-                                        for v in (tile.albedo, tile.normal))
-        self._waiting[rect][unit.s0] = kept
-        starts, waiting = self._rects[rect], self._waiting[rect]
-        while self._next[rect] < len(starts) and starts[self._next[rect]] in waiting:
-            ready = waiting.pop(starts[self._next[rect]])
-            self._acc[0, unit.y0:unit.y1, unit.x0:unit.x1] += ready.even
-            self._acc[1, unit.y0:unit.y1, unit.x0:unit.x1] += ready.odd
-            if self._features is not None:
-                self._features[0, unit.y0:unit.y1, unit.x0:unit.x1] += ready.albedo
-                self._features[1, unit.y0:unit.y1, unit.x0:unit.x1] += ready.normal
-            self._done[unit.y0:unit.y1, unit.x0:unit.x1] += ready.unit.samples
-            self._next[rect] += 1
+        layers = [self._finite(tile.even), self._finite(tile.odd)]
+        if self.features:
+            layers += [np.zeros_like(tile.even) if v is None else self._finite(v) for v in (tile.albedo, tile.normal)]
+        sums = issued[1]
+        sums.waiting[unit.s0] = (unit.samples, layers)
+        while sums.next < len(sums.starts) and sums.starts[sums.next] in sums.waiting:
+            samples, ready = sums.waiting.pop(sums.starts[sums.next])
+            for layer, values in zip(sums.sums, ready):
+                layer += values
+            sums.samples += samples
+            sums.next += 1
         return True
 
     def preview(self) -> np.ndarray:
         """The image so far, for progressive display: every tile received, each pixel over its own sample count.
         Not bitwise stable (waiting tiles are added in arrival order); `result()` is."""
-        total = self._acc.sum(axis=0)
-        count = self._done.astype(np.float64)
-        for waiting in self._waiting.values():
-            for tile in waiting.values():
-                u = tile.unit
-                total[u.y0:u.y1, u.x0:u.x1] += tile.even + tile.odd
-                count[u.y0:u.y1, u.x0:u.x1] += u.samples
-        return (total / np.maximum(count, 1.0)[..., None]).astype(np.float32)
+        image = np.zeros((self.height, self.width, 3), np.float32)
+        for (x0, y0, x1, y1), sums in self._tiles.items():
+            total = sums.sums[0] + sums.sums[1]
+            count = sums.samples
+            for samples, (even, odd, *_) in sums.waiting.values():
+                total += even
+                total += odd
+                count += samples
+            image[y0:y1, x0:x1] = total / max(count, 1)
+        return image
 
     def result(self) -> FrameImage:
         """The finished frame. Raises RuntimeError while units are missing."""
         if not self.complete:
-            raise RuntimeError(f"{len(self._unit_rect) - len(self._received)} units of the frame are missing")
+            raise RuntimeError(f"{len(self._issued) - len(self._received)} units of the frame are missing")
+        acc = np.zeros((4 if self.features else 2, self.height, self.width, 3), np.float64)
+        for (x0, y0, x1, y1), sums in self._tiles.items():
+            acc[:, y0:y1, x0:x1] = sums.sums
         n_even, n_odd = (self.spp + 1) // 2, self.spp // 2
-        image = ((self._acc[0] + self._acc[1]) / self.spp).astype(np.float32)
-        even = (self._acc[0] / n_even).astype(np.float32)
-        odd = (self._acc[1] / n_odd).astype(np.float32) if n_odd else np.zeros_like(even)
-        if self._features is None:
+        image = ((acc[0] + acc[1]) / self.spp).astype(np.float32)
+        even = (acc[0] / n_even).astype(np.float32)
+        odd = (acc[1] / n_odd).astype(np.float32) if n_odd else np.zeros_like(even)
+        if not self.features:
             return FrameImage(image, even, odd)
-        albedo, normal = (self._features / self.spp).astype(np.float32)
+        albedo, normal = (acc[2:] / self.spp).astype(np.float32)
         return FrameImage(image, even, odd, albedo, normal)
 
     def _finite(self, values: np.ndarray) -> np.ndarray:
+        # One float64 sum is finite exactly when every float32 value is (it cannot overflow), and costs less than
+        # an elementwise test; only a tile with a bad value pays for the second look.
+        if math.isfinite(values.sum(dtype=np.float64)):
+            return values
         bad = ~np.isfinite(values)
-        if bad.any():
-            self.nonfinite += int(bad.sum())
-            values = np.where(bad, np.float32(0.0), values)
-        return values
+        self.nonfinite += int(bad.sum())
+        return np.where(bad, np.float32(0.0), values)

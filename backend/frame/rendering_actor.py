@@ -10,12 +10,15 @@ The frame protocol as this actor sees it (Heirich & Arvo 1997, §2.2):
 - RAY traces one unit and sends its TILE to the master.
 - END_OF_FRAME ranks below RAY, so it only runs once this actor's own RAY units are done. It starts a steal
   round: one STEAL to each neighbour, each carrying a hop budget and a direction.
-- STEAL: an actor with at least two RAY units queued answers the thief directly with a TRANSFER of half of them
-  (the newest). Otherwise it relays the STEAL to its own neighbour in the same direction while hops remain, and
+- STEAL: an actor with at least two RAY units queued answers the thief directly with a TRANSFER of an even share
+  of them (the newest), shared between itself and every thief whose STEAL waits in its mailbox. Otherwise it relays the STEAL to its own neighbour in the same direction while hops remain, and
   when they run out it answers the thief with an empty TRANSFER.
 - TRANSFER ranks above everything but SHUTDOWN, so stolen work lands between two ray batches; its units are queued
   here as RAY messages. Once every STEAL of the round is answered, the actor either has RAY work again (it
-  re-arms with an END_OF_FRAME to itself, which runs after that work) or it asks the master to terminate.
+  re-arms with an END_OF_FRAME to itself, which runs after that work) or it asks the master to terminate — once
+  per round — and tries again after a back-off (one unit's trace time, doubling to STEAL_RETRY_CAP) until the
+  frame ends: a victim that was slow (a straggler) or held more than its neighbours could take the first time
+  still has units to give, and thieves that gave up at once would leave them to it.
 - TERMINATE_ACK ends the frame here: the actor sends its STATS and resets its counters.
 """
 from __future__ import annotations
@@ -44,6 +47,13 @@ SceneOpener = Callable[[dict], tuple[SceneData, Callable[[], None]]]
 TracerFactory = Callable[..., object]
 
 PHASES = ("load", "bvh", "trace", "transfer", "idle")
+# A thief whose round found nothing tries again after its mean unit's trace time (STEAL_RETRY_FIRST before it has
+# traced one), doubling each time that finds nothing, to at most STEAL_RETRY_CAP seconds: a few rounds while the
+# frame's last units are traced, a few messages a second per idle actor if a frame waits longer.
+STEAL_RETRY_FIRST, STEAL_RETRY_CAP = 0.005, 0.25
+# A victim whose paths take more than this many times the thief's (a slower or busier host) gives away even its
+# last queued unit, since the thief will finish it sooner; a thief that much slower than its victim gets nothing.
+SLOW_VICTIM_FACTOR = 2.0
 
 
 def open_inline_scene(payload: dict) -> tuple[SceneData, Callable[[], None]]:
@@ -98,11 +108,10 @@ class RenderingActor(Actor):
     def __init__(self, name: str, channels: dict, inbox: Callable[[float], bytes | None], *,
                  neighbours: list[str] = (), tracer_factory: TracerFactory = default_tracer_factory,
                  open_scene: SceneOpener = open_inline_scene, clock: Callable[[], float] = time.perf_counter):
-        super().__init__(name, channels, inbox)
+        super().__init__(name, channels, inbox, clock=clock)
         self.neighbours = list(neighbours)
         self._tracer_factory = tracer_factory
         self._open_scene = open_scene
-        self._clock = clock
         self._scene: SceneData | None = None
         self._scene_hash: str | None = None
         self._geometry: str | None = None  # the digest of the geometry that the tracer's BVH was built for
@@ -190,6 +199,7 @@ class RenderingActor(Actor):
         self._time["trace"] += self._clock() - t0
         self._cpu_trace += time.process_time() - cpu0
         self._units += 1
+        self._paths += unit.paths
         self._rays += int(tile.rays)
         self.send("master", M.TILE, tile_to_wire(tile))
 
@@ -205,6 +215,16 @@ class RenderingActor(Actor):
                 raise PayloadError("END_OF_FRAME needs an integer hop budget and a list of lost actor names")
         except PayloadError as err:
             return self._reject(msg, err)
+        current = None if self._eof is None else (self._eof["frame"], self._eof["round"])
+        if current is not None and p["frame"] == current[0] and p["round"] < current[1]:
+            return  # a round that a newer one has replaced (a re-arm or retry queued before it came)
+        if p.get("retry"):
+            if self._steal_pending or (p["frame"], p["round"]) != current:
+                return  # a retry of a frame that has ended, or one overtaken by a round in flight
+            self._steal_retries += 1
+            p = self._eof
+        elif (p["frame"], p["round"]) != current:
+            self._retry_delay = 0.0
         self._eof = p
         self._lost.update(p["lost"])
         # A newer round (the master saw an actor die) abandons the steal round in flight: its STEAL may have gone
@@ -223,15 +243,23 @@ class RenderingActor(Actor):
         for direction, neighbour in targets:
             self.send(neighbour, M.STEAL, {"thief": self.name, "frame": self._eof["frame"], "ticket": self._ticket,
                                            "hops": self._eof["hops"], "direction": direction,
-                                           "lost": sorted(self._lost)})
+                                           "lost": sorted(self._lost), "path_seconds": self._path_seconds()})
             self._steals_sent += 1
 
     def _finish_steal_round(self) -> None:
         self._steal_pending = 0
         if self.mailbox.count(M.RAY):
+            self._retry_delay = 0.0
             self.send("self", M.END_OF_FRAME, self._eof)  # runs after the stolen work: steal again then
-        else:
-            self.send("master", M.TERMINATE_REQUEST, {"frame": self._eof["frame"], "round": self._eof["round"]})
+            return
+        frame_round = (self._eof["frame"], self._eof["round"])
+        if self._asked != frame_round:
+            self._asked = frame_round
+            self.send("master", M.TERMINATE_REQUEST, {"frame": frame_round[0], "round": frame_round[1]})
+        if self._eof["steal"] and any(n not in self._lost for n in self.neighbours):
+            mean_unit = self._time["trace"] / self._units if self._units else STEAL_RETRY_FIRST
+            self._retry_delay = min(STEAL_RETRY_CAP, 2.0 * self._retry_delay if self._retry_delay else mean_unit)
+            self.send_later(self._retry_delay, M.END_OF_FRAME, {**self._eof, "retry": True})
 
     @method(M.STEAL)
     def on_steal(self, msg) -> None:
@@ -248,8 +276,18 @@ class RenderingActor(Actor):
         # STEAL outranks END_OF_FRAME, so the thief may know of a lost actor before this actor does.
         self._lost.update(p.get("lost", ()))
         spare = self.mailbox.count(M.RAY)
-        if spare >= 2:
-            units = [m.payload for m in self.mailbox.take(M.RAY, spare // 2)]
+        # The thief's speed relative to this actor's, from their trace times per path: above 1 when this actor is
+        # the slower or busier host, below 1 when the thief is.
+        theirs, mine = p.get("path_seconds"), self._path_seconds()
+        speed = mine / theirs if isinstance(theirs, float) and theirs > 0 and mine else 1.0
+        # Shared by speed between this actor, this thief and every thief whose STEAL waits here too (taken as fast
+        # as this one): halving for each in turn would leave the first one most of a straggler's queue to trace
+        # alone. The last queued unit goes only to a much faster thief, and nothing to a much slower one.
+        share = min(spare, int(spare * speed / (speed * (1 + self.mailbox.count(M.STEAL)) + 1) + 0.5))
+        if speed * SLOW_VICTIM_FACTOR < 1 or (spare == 1 and speed < SLOW_VICTIM_FACTOR):
+            share = 0
+        if share:
+            units = [m.payload for m in self.mailbox.take(M.RAY, share)]
             self.send(thief, M.TRANSFER, {"frame": p["frame"], "ticket": p["ticket"], "units": units})
             self._steals_served += 1
             self._units_out += len(units)
@@ -309,7 +347,7 @@ class RenderingActor(Actor):
         messages = {str(k): int(v) for k, v in (self.counters - self._counters_at_start).items()}
         return {"actor": self.name, "frame": frame, "units": self._units, "rays": self._rays,
                 "steals_sent": self._steals_sent, "steals_served": self._steals_served,
-                "steals_relayed": self._steals_relayed, "units_in": self._units_in, "units_out": self._units_out,
+                "steals_relayed": self._steals_relayed, "steal_retries": self._steal_retries, "units_in": self._units_in, "units_out": self._units_out,
                 "bad_messages": self._bad, "messages": messages, "time": times, "wall": wall,
                 "cpu": {"trace": self._cpu_trace, "total": cpu}}
 
@@ -317,14 +355,21 @@ class RenderingActor(Actor):
     def _reset_frame(self) -> None:
         self._started: float | None = None
         self._time = {phase: 0.0 for phase in PHASES if phase != "idle"}
-        self._units = self._rays = self._bad = 0
+        self._units = self._rays = self._bad = self._paths = 0
         self._cpu_trace = 0.0
         self._steals_sent = self._steals_served = self._steals_relayed = self._units_in = self._units_out = 0
+        self._steal_retries = 0
+        self._retry_delay = 0.0
+        self._asked: tuple[int, int] | None = None  # the (frame, round) this actor has asked to terminate in
         self._eof: dict | None = None
         self._lost: set[str] = set()
         self._ticket = 0
         self._steal_pending = 0
         self._counters_at_start = Counter(self.counters)
+
+    def _path_seconds(self) -> float | None:
+        """This frame's mean trace time per path (pixel sample) here, None before the first unit."""
+        return self._time["trace"] / self._paths if self._paths else None
 
     def _start_clock(self) -> None:
         if self._started is None:
