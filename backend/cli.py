@@ -135,11 +135,16 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _render(args) -> int:
+    from .engines.faults import Faults, FaultSpecError
     from .frame.image_io import write_exr, write_png
     from .frame.master import RenderFailed
     from .scene.usd_loader import SceneError, load_usd
     from .render.work import RenderSettings
 
+    try:
+        Faults.from_environment()  # checked before any work, as the command's own options are
+    except FaultSpecError as err:
+        raise UsageError(str(err)) from None
     path = _scene_path(args.scene)
     try:
         scene = load_usd(path)

@@ -14,7 +14,7 @@ from collections import Counter
 from typing import Callable, Protocol, runtime_checkable
 
 from .mailbox import Mailbox
-from .messages import DEFAULT_PRIORITY, Message, MessageType
+from .messages import DEFAULT_PRIORITY, PRIORITY, Message, MessageType
 from .wire import WireError, decode, encode
 
 log = logging.getLogger(__name__)
@@ -55,7 +55,7 @@ class _OwnMailbox:
         self._actor = actor
 
     def send_bytes(self, data: bytes) -> None:
-        self._actor._accept(data)
+        self._actor._accept(data, own=True)
 
 
 class Actor:
@@ -150,7 +150,7 @@ class Actor:
             data = self._inbox(0.0)
         now = self._clock() if self._timers else 0.0
         while self._timers and self._timers[0][0] <= now:
-            queued += self._accept(heapq.heappop(self._timers)[2])
+            queued += self._accept(heapq.heappop(self._timers)[2], own=True)
         return queued
 
     def event_loop(self, counter: int | None = None, idle_timeout: float = 0.05) -> None:
@@ -175,7 +175,7 @@ class Actor:
         """Make event_loop return once the current handler is done."""
         self.stopped = True
 
-    def _accept(self, data: bytes) -> bool:
+    def _accept(self, data: bytes, own: bool = False) -> bool:
         try:
             msg = decode(data)
         except WireError as err:
@@ -183,6 +183,8 @@ class Actor:
             origin = f" from {err.sender}" if err.sender else ""
             log.warning("%s dropped a bad message%s: %s", self.name, origin, err)
             return False
+        if not own:  # the frame protocol's order (RAY before END_OF_FRAME) is not another sender's to change
+            msg.priority = PRIORITY[msg.type]
         self.mailbox.push(msg)
         self.counters[f"received.{msg.type.name}"] += 1
         return True

@@ -286,10 +286,11 @@ def test_version_differences_name_every_differing_host_and_both_values():
 def test_hosts_that_may_differ_in_the_last_bits_are_warned_of_or_refused_when_strict(caplog):
     master = ray_engine.host_versions()
     assert {"numpy", "numba", "embree", "cpu"} <= set(master) and master["cpu"]
-    hosts = {"node a": dict(master), "node b": {**master, "cpu": "x86-64-v4", "numba": "0.67.0"}}
+    other = "x86-64-v2" if master["cpu"] != "x86-64-v2" else "x86-64-v3"  # a class this machine is not
+    hosts = {"node a": dict(master), "node b": {**master, "cpu": other, "numba": "0.67.0"}}
     with caplog.at_level("WARNING"):
         check_versions(master, hosts)
-    assert f"CPU instruction set: the master has {master['cpu']}, node b x86-64-v4" in caplog.text
+    assert f"CPU instruction set: the master has {master['cpu']}, node b {other}" in caplog.text
     assert f"numba: the master has {master['numba']}, node b 0.67.0" in caplog.text
     with pytest.raises(VersionMismatch, match="CPU instruction set"):
         check_versions(master, hosts, strict=True)

@@ -72,6 +72,18 @@ def test_a_unit_is_a_pure_function_of_its_name(cornell):
     assert not np.array_equal(first.sums, other_frame.sums)
 
 
+def test_a_pixels_sums_do_not_depend_on_the_tile_it_is_traced_in(cornell):
+    # So a frame's tile side may be chosen freely (say, from the number of actors) without changing a bit of the
+    # image; its sample ranges may not, since the rasterizer sums them in float64 in order.
+    tracer = PathTracer(cornell, RenderSettings(256, 256, 8, 6, 2))
+    whole = tracer.trace(WorkUnit(0, 0, 96, 96, 160, 160, 0, 8))
+    for y0 in (96, 128):
+        for x0 in (96, 128):
+            part = tracer.trace(WorkUnit(1, 0, x0, y0, x0 + 32, y0 + 32, 0, 8))
+            window = np.s_[y0 - 96:y0 - 64, x0 - 96:x0 - 64]
+            assert np.array_equal(part.even, whole.even[window]) and np.array_equal(part.odd, whole.odd[window])
+
+
 def test_sample_ranges_add_up(cornell):
     tracer = PathTracer(cornell, RenderSettings(256, 256, 16, 6, 0))
     whole = tracer.trace(WorkUnit(0, 0, 120, 120, 136, 136, 0, 16))

@@ -18,7 +18,8 @@ is unchanged: an animation frame where only the camera, lights or materials move
 leaving the `with`) and also runs on an exception, KeyboardInterrupt, SIGTERM (inside `with`, in the main thread)
 and interpreter exit: every worker is stopped and joined (terminated, then killed, if it does not stop in time),
 the shared memory unlinked. A worker that dies mid-frame, or stays silent too long while it holds work (then it is
-killed), is reported to the master, which re-issues its units.
+killed), is reported to the master, which re-issues its units. `TROUPE_FAULTS` injects faults into every message
+between the master and the workers and between workers (`faults.py`).
 """
 from __future__ import annotations
 
@@ -41,8 +42,9 @@ import numpy as np
 
 from troupe.protocol import Message, MessageType, encode
 
-from ..frame.master import (DEFAULT_HOPS, SAMPLES_PER_UNIT, SILENCE_FLOOR, TILE_SIZE, Master, RenderCancelled, RenderFailed,
-                     frame_units)
+from .faults import KILLED_EXIT_CODE, Faults
+from ..frame.master import (DEFAULT_HOPS, SAMPLES_PER_UNIT, SILENCE_FACTOR, SILENCE_FLOOR, TILE_SIZE, Master,
+                            RenderCancelled, RenderFailed, frame_units)
 from ..frame.payloads import group_arrays, group_digests, scene_digest
 from ..frame.rasterizer import FrameImage, Rasterizer
 from ..frame.rendering_actor import PHASES, RenderingActor, neighbour_table
@@ -231,7 +233,7 @@ def warm_tracer(factory) -> None:
 
 
 def _worker_main(name: str, queues: dict[str, mp.Queue], to_master, neighbours: list[str], tracer: str,
-                 parent: int) -> None:
+                 parent: int, faults: Faults | None) -> None:
     # Ctrl-C reaches the whole process group; the parent decides how the workers stop.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     own = queues[name]
@@ -247,6 +249,9 @@ def _worker_main(name: str, queues: dict[str, mp.Queue], to_master, neighbours: 
 
     channels = {n: QueueChannel(q) for n, q in queues.items() if n != name}
     channels["master"] = PipeChannel(to_master)
+    if faults is not None:
+        endpoint = faults.endpoint(name)
+        channels, inbox = endpoint.wrap(channels), endpoint.inbox(inbox)
     factory = load_object(tracer)
     warm_tracer(factory)
     actor = RenderingActor(name, channels, inbox, neighbours=neighbours, tracer_factory=factory,
@@ -307,6 +312,7 @@ class LocalEngine:
         self._renders = 0
         self._next_unit = 0
         self._master: Master | None = None
+        self._faults: Faults | None = None  # what TROUPE_FAULTS asked for when the workers started
         self._previous_sigterm = None
         self._finalizer = weakref.finalize(self, _shutdown, self._processes, self._queues, self._readers,
                                            self._shared)
@@ -345,6 +351,9 @@ class LocalEngine:
         """Start the worker processes (render does this on first use)."""
         if self._processes:
             return
+        faults = self._faults = Faults.from_environment()
+        if faults is not None:
+            faults.announce()
         names = self.names()
         self._queues.update({n: self._context.Queue() for n in names})
         table = neighbour_table(names, self.topology)
@@ -352,7 +361,8 @@ class LocalEngine:
             for name in names:
                 self._readers[name], writer = self._context.Pipe(duplex=False)
                 p = self._context.Process(target=_worker_main, name=name, daemon=True,
-                                          args=(name, self._queues, writer, table[name], self.tracer, os.getpid()))
+                                          args=(name, self._queues, writer, table[name], self.tracer, os.getpid(),
+                                                faults))
                 p.start()
                 writer.close()  # the worker holds the only write end: its death ends the pipe
                 self._processes.append(p)
@@ -360,8 +370,13 @@ class LocalEngine:
             self.close()
             raise
         master_channels = {n: QueueChannel(self._queues[n]) for n in names}
-        self._master = Master(master_channels, self._master_inbox)
+        inbox = self._master_inbox
+        if faults is not None:
+            endpoint = faults.endpoint("master")
+            master_channels, inbox = endpoint.wrap(master_channels), endpoint.inbox(inbox)
+        self._master = Master(master_channels, inbox)
         self._reported_dead: set[str] = set()
+        self._silenced: set[str] = set()  # the workers this engine stopped because the master found them silent
         self._next_check = 0.0
 
     def send_raw(self, actor: str, data: bytes) -> None:
@@ -443,14 +458,20 @@ class LocalEngine:
             hung = self._master.silent(self.silence_floor)
             for p in self._processes:
                 if p.name in hung and p.exitcode is None:
-                    log.warning("%s has been silent too long while holding work; stopping it", p.name)
+                    log.warning("%s has been silent too long while the frame waits on it; stopping it", p.name)
+                    self._silenced.add(p.name)
                     p.kill()
                     p.join(1.0)
             for p in self._processes:
                 if p.name not in self._reported_dead and p.exitcode is not None:
                     self._reported_dead.add(p.name)
-                    return encode(Message(MessageType.ERROR, "host", {
-                        "actor": p.name, "lost": True, "error": f"process {p.pid} exited with code {p.exitcode}"}))
+                    why = f"process {p.pid} exited with code {p.exitcode}"
+                    if p.name in self._silenced:
+                        why = (f"silent for longer than max({self.silence_floor:g} s, {SILENCE_FACTOR:g} × the "
+                               f"slowest unit) while the frame waited on it; process {p.pid} stopped")
+                    elif p.exitcode == KILLED_EXIT_CODE and self._faults is not None and self._faults.rate("kill"):
+                        why += " (killed by fault injection, TROUPE_FAULTS)"
+                    return encode(Message(MessageType.ERROR, "host", {"actor": p.name, "lost": True, "error": why}))
         if not self._pending:
             for reader in mp_connection.wait(list(self._readers.values()), timeout):
                 try:

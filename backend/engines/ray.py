@@ -9,6 +9,9 @@ our wire bytes; Ray only carries `bytes`. The scene's arrays go into Ray's objec
 hosts of the cluster each fetch one copy, which that host's processes map without copying) and every actor builds
 its own BVH. Actors are spread over the cluster's nodes, one per CPU unless `actors` says otherwise.
 
+`TROUPE_FAULTS` injects faults into every message between them (`faults.py`); the master passes what it asks for
+to each actor, so the variable needs to be set only where the master runs.
+
 Connecting checks that the master and every host run the same Python, Ray, troupe and troupe wire protocol, and
 raises `VersionMismatch` saying what differs where.
 
@@ -19,10 +22,11 @@ frame's RAY units travel in one call per actor.
 
 Failures: the master knows every outstanding unit. The engine reports an actor as lost to the master when its
 event loop ends (a killed actor, a dead process, a lost node: Ray raises `RayActorError`), when it stops answering
-its poll (`heartbeat_timeout`), or when one message keeps it busy far longer than any unit should take
-(`stall_timeout`); the master re-issues the lost actor's units, and duplicate tiles are dropped by unit id, so
-the frame is bitwise that of a fault-free render. A frame whose actors are all lost raises `RenderFailed`. The next
-render starts a whole troupe again.
+its poll (`heartbeat_timeout`), when one message keeps it busy far longer than any unit should take
+(`stall_timeout`), or when the master has waited on it without a word for too long (`Master.silent`: a message
+to or from it was lost, and it waits for an answer that will never come); the master re-issues the lost actor's
+units, and duplicate tiles are dropped by unit id, so the frame is bitwise that of a fault-free render. A frame
+whose actors are all lost raises `RenderFailed`. The next render starts a whole troupe again.
 
 The engine is a session: actors, their scene and their BVH stay warm between renders. `close()` (or leaving the
 `with`) stops every actor; actors are owned by this process, so Ray also ends them if it dies.
@@ -42,8 +46,10 @@ from ray.exceptions import RayError
 
 from troupe.protocol import Message, MessageType, encode
 
+from .faults import Faults
 from .local import DEFAULT_TRACER, RenderResult, frame_result
-from ..frame.master import DEFAULT_HOPS, SAMPLES_PER_UNIT, TILE_SIZE, Master, RenderFailed, frame_units
+from ..frame.master import (DEFAULT_HOPS, SAMPLES_PER_UNIT, SILENCE_FACTOR, SILENCE_FLOOR, TILE_SIZE, Master,
+                            RenderFailed, frame_units)
 from ..frame.payloads import scene_digest
 from ..frame.rasterizer import Rasterizer
 from .ray_hosting import ActorHost, RayChannel, host_versions
@@ -173,13 +179,16 @@ class RayEngine:
     client server, port 10001 by default); "HOST:PORT" joins the cluster whose head is there. `actors`: how many
     rendering actors (default: one per CPU of the cluster). `runtime_env` is passed to every actor (e.g. env_vars).
     `heartbeat_timeout` and `stall_timeout` (None: max(60 s, 10 × the slowest unit so far)) bound how long a silent
-    or stuck actor keeps its units; see the comments on HEARTBEAT_TIMEOUT and STALL_FACTOR.
+    or stuck actor keeps its units; see the comments on HEARTBEAT_TIMEOUT and STALL_FACTOR. `silence_floor` is the
+    local engine's: the least time an actor that answers its polls but holds up the frame without sending anything
+    is given before it is taken as lost (see Master.silent).
     """
 
     def __init__(self, address: str | None = None, actors: int | None = None, *, tracer: str = DEFAULT_TRACER,
                  topology: str = "auto", hops: int = DEFAULT_HOPS, heartbeat_timeout: float = HEARTBEAT_TIMEOUT,
                  stall_timeout: float | None = None, runtime_env: dict | None = None,
-                 start_timeout: float = _START_TIMEOUT, strict_versions: bool = False):
+                 start_timeout: float = _START_TIMEOUT, strict_versions: bool = False,
+                 silence_floor: float = SILENCE_FLOOR):
         """`strict_versions`: refuse hosts whose numpy, numba, Embree or CPU instruction set differ from this
         master's, instead of warning (see check_versions)."""
         if actors is not None and actors < 1:
@@ -189,6 +198,7 @@ class RayEngine:
         self.address, self.requested_actors = address, actors
         self.tracer, self.topology, self.hops = tracer, topology, hops
         self.heartbeat_timeout, self.stall_timeout = heartbeat_timeout, stall_timeout
+        self.silence_floor = silence_floor
         self._poll_wait = heartbeat_timeout / HEARTBEATS_PER_TIMEOUT
         self.runtime_env, self.start_timeout = runtime_env, start_timeout
         self.strict_versions = strict_versions
@@ -205,6 +215,7 @@ class RayEngine:
         self._polls: dict[str, _Poll] = {}
         self._unsent: list[_BatchedChannel] = []
         self._reported: set[str] = set()
+        self._faults: Faults | None = None  # what TROUPE_FAULTS asked for when the actors started
         self._renders = 0
         self._next_unit = 0
         self._slowest_unit = 0.0
@@ -266,6 +277,9 @@ class RayEngine:
         """Connect, start the actors and check that every host runs the master's versions."""
         if self._hosts:
             return
+        faults = self._faults = Faults.from_environment()
+        if faults is not None:
+            faults.announce()
         self.connect()
         cpus = float(ray.cluster_resources().get("CPU", 0.0))
         count = self.requested_actors or int(cpus)
@@ -287,13 +301,16 @@ class RayEngine:
             table = neighbour_table(ring, self.topology)
             now = time.monotonic()
             for name in names:
-                self._runs[name] = self._hosts[name].run.remote(self._hosts, table[name])
+                self._runs[name] = self._hosts[name].run.remote(self._hosts, table[name], faults)
                 self._polls[name] = _Poll(self._hosts[name].collect.remote(self._poll_wait), now)
         except BaseException:
             self._stop_actors()
             raise
-        self._master = Master({n: _BatchedChannel(h, self._unsent) for n, h in self._hosts.items()},
-                              self._master_inbox)
+        channels, inbox = {n: _BatchedChannel(h, self._unsent) for n, h in self._hosts.items()}, self._master_inbox
+        if faults is not None:
+            endpoint = faults.endpoint("master")
+            channels, inbox = endpoint.wrap(channels), endpoint.inbox(inbox)
+        self._master = Master(channels, inbox)
         self._reported = set()
         self._held = set()
 
@@ -373,6 +390,13 @@ class RayEngine:
     def _gather(self, timeout: float) -> None:
         """Wait up to `timeout` seconds for any actor's poll to answer or its event loop to end; take in the
         messages that came, poll again, and lose the actors that are gone, stalled or silent."""
+        # An actor that answers its polls can still hold the frame up for good: one whose END_OF_FRAME, steal
+        # answer or TERMINATE_REQUEST was lost waits for ever. The master names it, as on the local engine; only
+        # here, where every message gathered before has been handled, is its view of who was heard up to date.
+        for name in self._master.silent(self.silence_floor):
+            if name not in self._reported:
+                self._lose(name, "silent: the frame waits on it, and it has sent nothing for longer than "
+                                 f"max({self.silence_floor:g} s, {SILENCE_FACTOR:g} × the slowest unit)")
         watched = [n for n in self._master.live if n not in self._reported]
         if not watched:
             return
@@ -383,7 +407,10 @@ class RayEngine:
             ready, _ = ray.wait([*runs, *polls], num_returns=len(runs) + len(polls), timeout=0)
         for ref in ready:  # first: how an actor's event loop ended tells best why it is gone
             if ref in runs:
-                self._lose(runs[ref], f"its event loop ended: {_outcome(ref)}")
+                kill = self._faults.rate("kill") if self._faults is not None else 0.0
+                self._lose(runs[ref], f"its event loop ended: {_outcome(ref)}"
+                                      + (f" (TROUPE_FAULTS has kill:{kill:g}: fault injection may have killed it)"
+                                         if kill else ""))
         now = time.monotonic()
         limit = self.stall_timeout or max(STALL_FLOOR, STALL_FACTOR * self._slowest_unit)
         for ref in ready:

@@ -38,6 +38,7 @@ import ray
 
 from troupe.protocol import PROTOCOL_VERSION, decode
 
+from .faults import Faults
 from .local import load_object, warm_tracer
 from ..frame.rendering_actor import RenderingActor
 from ..scene.scene_data import SceneData
@@ -171,14 +172,19 @@ class ActorHost:
                 "node": ray.get_runtime_context().get_node_id(), "pid": os.getpid()}
 
     @ray.method(concurrency_group="loop")
-    def run(self, peers: dict, neighbours: list[str]) -> dict:
-        """Run the actor's event loop until SHUTDOWN. `peers` maps actor names to ActorHost handles. Returns the
-        actor's counters."""
+    def run(self, peers: dict, neighbours: list[str], faults: Faults | None = None) -> dict:
+        """Run the actor's event loop until SHUTDOWN. `peers` maps actor names to ActorHost handles; `faults`, what
+        the master's TROUPE_FAULTS asked for, are injected into what this actor sends. Returns the actor's
+        counters."""
         channels = {name: RayChannel(handle) for name, handle in peers.items() if name != self.name}
         channels["master"] = self._outbox
+        inbox = self._receive
+        if faults is not None:
+            endpoint = faults.endpoint(self.name)
+            channels, inbox = endpoint.wrap(channels), endpoint.inbox(inbox)
         factory = load_object(self._tracer)
         warm_tracer(factory)  # while the mail already queues up
-        self._actor = RenderingActor(self.name, channels, self._receive, neighbours=neighbours,
+        self._actor = RenderingActor(self.name, channels, inbox, neighbours=neighbours,
                                      tracer_factory=factory, open_scene=self._open_scene)
         self._actor.peers.update(channels)
         self._actor.event_loop()

@@ -108,6 +108,11 @@ def spread_over_image(units: list[WorkUnit], actors: int) -> list[WorkUnit]:
     return [u for _, u in sorted(zip(ranks, units), key=lambda pair: pair[0])]
 
 
+def _is(value: object, expected: int | str) -> bool:
+    """A payload's field is `expected`, whatever type it arrived as (an array's == is no truth value)."""
+    return type(value) is type(expected) and value == expected
+
+
 class RenderFailed(RuntimeError):
     """A frame that cannot finish: an actor failed to load the scene or trace a unit, or every actor was lost."""
 
@@ -149,7 +154,7 @@ class Master(Actor):
         self.failure: str | None = None
         self.callback_error: BaseException | None = None
         self.trace_started = self.trace_ended = None
-        self.heard: dict[str, float] = {}  # actor -> when the master last heard from it while tracing
+        self.heard = {a: self._clock() for a in self.live}  # actor -> when the master last heard from it
         self.slowest_unit = 0.0
         self.idle_since: float | None = None  # when every live actor had asked to terminate with units missing
         self.retries = 0
@@ -176,11 +181,12 @@ class Master(Actor):
         far), the longest silent one that was issued outstanding units, else the longest silent one. One at a
         time, because a thief waiting for a hung victim's answer is silent too; the new round that the loss
         opens frees it."""
-        if self.phase != "tracing":
+        waited_for = {"loading": self.ready, "tracing": self.asked, "stats": self.stats}.get(self.phase)
+        if waited_for is None:
             return []
         limit = max(floor, SILENCE_FACTOR * self.slowest_unit)
         now = self._clock()
-        quiet = {a: now - self.heard.get(a, now) for a in self.live if a not in self.asked}
+        quiet = {a: now - self.heard.get(a, now) for a in self.live if a not in waited_for}
         quiet = {a: q for a, q in quiet.items() if q > limit}
         holders = set(self.holder.values())
         suspects = [a for a in quiet if a in holders] or list(quiet)
@@ -227,7 +233,7 @@ class Master(Actor):
     @method(M.HELLO)
     def on_hello(self, msg) -> None:
         p = msg.payload
-        if self.phase != "loading" or not isinstance(p, dict) or p.get("render") != self.render_id:
+        if self.phase != "loading" or not isinstance(p, dict) or not _is(p.get("render"), self.render_id):
             return  # a reply to an earlier render's SCENE
         self.ready[msg.sender] = p
         self._maybe_issue()
@@ -268,10 +274,10 @@ class Master(Actor):
             log.warning("master: rejected a TILE from %s: %s", msg.sender, err)
             return
         self.heard[msg.sender] = self._clock()
-        self.slowest_unit = max(self.slowest_unit, tile.seconds)
         if self.phase not in ("tracing", "stats") or not self.rasterizer.add(tile):
             self.duplicates += 1
             return
+        self.slowest_unit = max(self.slowest_unit, tile.seconds)
         self.holder.pop(tile.unit.unit_id, None)
         if self.idle_since is not None:
             # Every actor has asked to terminate, yet tiles still come: one that asked has stolen work since.
@@ -288,8 +294,8 @@ class Master(Actor):
     @method(M.TERMINATE_REQUEST)
     def on_terminate_request(self, msg) -> None:
         p = msg.payload
-        if (self.phase == "tracing" and isinstance(p, dict) and p.get("frame") == self.frame
-                and p.get("round") == self.round and msg.sender in self.live):
+        if (self.phase == "tracing" and isinstance(p, dict) and _is(p.get("frame"), self.frame)
+                and _is(p.get("round"), self.round) and msg.sender in self.live):
             self.asked.add(msg.sender)
             self.heard[msg.sender] = self._clock()
             self._maybe_finish()
@@ -312,13 +318,14 @@ class Master(Actor):
             return self._hand_out(missing)
         self.trace_ended = self._clock()
         self.phase = "stats"
+        self.heard = {a: self.trace_ended for a in self.live}
         for actor in self.live:
             self.send(actor, M.TERMINATE_ACK, {"frame": self.frame})
 
     # --- stats ---
     @method(M.STATS)
     def on_stats(self, msg) -> None:
-        if self.phase == "stats" and isinstance(msg.payload, dict) and msg.payload.get("frame") == self.frame:
+        if self.phase == "stats" and isinstance(msg.payload, dict) and _is(msg.payload.get("frame"), self.frame):
             self.stats[msg.sender] = msg.payload
             self._maybe_done()
 
@@ -332,12 +339,14 @@ class Master(Actor):
     def on_error(self, msg) -> None:
         p = msg.payload if isinstance(msg.payload, dict) else {"error": repr(msg.payload)}
         actor = p.get("actor", msg.sender)
-        if p.get("lost"):
+        if not isinstance(actor, str):
+            actor = msg.sender
+        if p.get("lost") is True:
             return self._actor_lost(actor, p.get("error", "lost"))
         active = self.phase in ("loading", "tracing")
         # An error report without "fatal" comes from the event loop itself: a handler raised unexpectedly, so the
         # actor's state is unknown and the frame may never finish.
-        if active and p.get("fatal", True) and p.get("frame", self.frame) == self.frame:
+        if active and p.get("fatal", True) is not False and _is(p.get("frame", self.frame), self.frame):
             return self._fail(f"{actor}: {p.get('error')}")
         log.warning("master: %s reported (%s): %s", actor, p.get("type"), p.get("error"))
 

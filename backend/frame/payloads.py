@@ -22,6 +22,8 @@ running. The shapes, by message type:
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from ..render.work import RenderSettings, TileResult, WorkUnit
@@ -36,9 +38,11 @@ def unit_to_wire(unit: WorkUnit) -> list[int]:
 
 
 def unit_from_wire(value: object) -> WorkUnit:
-    if not isinstance(value, (list, tuple)) or len(value) != 8 or not all(_is_int(v) for v in value):
+    if not isinstance(value, (list, tuple)) or len(value) != 8 or not all(is_int(v) for v in value):
         raise PayloadError(f"a work unit is 8 integers [unit_id, frame, x0, y0, x1, y1, s0, s1], not {value!r:.80}")
     unit = WorkUnit(*(int(v) for v in value))
+    if unit.unit_id < 0 or unit.frame < 0:  # the samplers hash the frame as an unsigned number
+        raise PayloadError(f"work unit {unit.unit_id} of frame {unit.frame}: ids and frames are never negative")
     if unit.x0 < 0 or unit.y0 < 0 or unit.s0 < 0 or unit.width <= 0 or unit.height <= 0 or unit.samples <= 0:
         raise PayloadError(f"work unit {unit.unit_id} has an empty or negative range: {list(value)}")
     return unit
@@ -60,11 +64,13 @@ def settings_to_wire(settings: RenderSettings) -> dict:
 
 def settings_from_wire(value: object) -> RenderSettings:
     fields = ("width", "height", "spp", "max_depth", "seed")
-    if not isinstance(value, dict) or not all(_is_int(value.get(k)) for k in fields):
+    if not isinstance(value, dict) or not all(is_int(value.get(k)) for k in fields):
         raise PayloadError(f"render settings need integer {', '.join(fields)}, not {value!r:.120}")
+    sampler = value.get("sampler")
+    if not isinstance(sampler, str):  # not compared with the samplers' names as it came: an array's == is no bool
+        raise PayloadError(f"render settings: the sampler is a name, not {sampler!r:.40}")
     try:  # RenderSettings checks the sampler and the features flag itself
-        return RenderSettings(**{k: int(value[k]) for k in fields}, sampler=value.get("sampler"),
-                              features=value.get("features"))
+        return RenderSettings(**{k: int(value[k]) for k in fields}, sampler=sampler, features=value.get("features"))
     except ValueError as err:
         raise PayloadError(f"render settings: {err}") from None
 
@@ -87,13 +93,21 @@ def tile_from_wire(value: object) -> TileResult:
         if array is None and key in ("albedo", "normal"):
             buffers[key] = None
             continue
-        if not isinstance(array, np.ndarray) or array.shape != (unit.height, unit.width, 3):
+        if not isinstance(array, np.ndarray) or array.shape != (unit.height, unit.width, 3) or \
+                array.dtype.kind != "f":
             shape = getattr(array, "shape", type(array).__name__)
-            raise PayloadError(f"TILE of unit {unit.unit_id}: {key} must be ({unit.height}, {unit.width}, 3), "
-                               f"not {shape}")
+            raise PayloadError(f"TILE of unit {unit.unit_id}: {key} must be floats of shape ({unit.height}, "
+                               f"{unit.width}, 3), not {getattr(array, 'dtype', '')}{shape}")
         buffers[key] = array.astype(np.float32, copy=False)
-    return TileResult(unit, buffers["even"], buffers["odd"], float(value.get("seconds", 0.0)),
-                      int(value.get("rays", 0)), buffers["albedo"], buffers["normal"])
+    seconds, rays = value.get("seconds", 0.0), value.get("rays", 0)
+    # The master scales its time limits by the slowest unit's seconds: a value that is no time at all must not
+    # reach them.
+    if not isinstance(seconds, (int, float)) or isinstance(seconds, bool) or not 0.0 <= seconds < math.inf:
+        raise PayloadError(f"TILE of unit {unit.unit_id}: seconds must be a finite number ≥ 0, not {seconds!r:.40}")
+    if not is_int(rays) or rays < 0:
+        raise PayloadError(f"TILE of unit {unit.unit_id}: rays must be an integer ≥ 0, not {rays!r:.40}")
+    return TileResult(unit, buffers["even"], buffers["odd"], float(seconds), int(rays), buffers["albedo"],
+                      buffers["normal"])
 
 
 def require(value: object, keys: tuple[str, ...], what: str) -> dict:
@@ -106,7 +120,7 @@ def require(value: object, keys: tuple[str, ...], what: str) -> dict:
     return value
 
 
-def _is_int(value: object) -> bool:
+def is_int(value: object) -> bool:
     return isinstance(value, (int, np.integer)) and not isinstance(value, bool)
 
 

@@ -10,9 +10,10 @@ The frame protocol as this actor sees it (Heirich & Arvo 1997, §2.2):
 - RAY traces one unit and sends its TILE to the master.
 - END_OF_FRAME ranks below RAY, so it only runs once this actor's own RAY units are done. It starts a steal
   round: one STEAL to each neighbour, each carrying a hop budget and a direction.
-- STEAL: an actor with at least two RAY units queued answers the thief directly with a TRANSFER of an even share
-  of them (the newest), shared between itself and every thief whose STEAL waits in its mailbox. Otherwise it relays the STEAL to its own neighbour in the same direction while hops remain, and
-  when they run out it answers the thief with an empty TRANSFER.
+- STEAL: an actor with at least two RAY units queued (one, if the thief traces a path in less than half its time)
+  answers the thief directly with a TRANSFER of an even share of them (the newest), shared between itself and
+  every thief whose STEAL waits in its mailbox. Otherwise it relays the STEAL to its own neighbour in the same
+  direction while hops remain, and when they run out it answers the thief with an empty TRANSFER.
 - TRANSFER ranks above everything but SHUTDOWN, so stolen work lands between two ray batches; its units are queued
   here as RAY messages. Once every STEAL of the round is answered, the actor either has RAY work again (it
   re-arms with an END_OF_FRAME to itself, which runs after that work) or it asks the master to terminate — once
@@ -31,8 +32,8 @@ from typing import Callable
 
 from troupe.protocol import Actor, MessageType, method
 
-from .payloads import (PayloadError, check_unit_within, require, settings_from_wire, tile_to_wire, unit_from_wire,
-                       unit_to_wire)
+from .payloads import (PayloadError, check_unit_within, is_int, require, settings_from_wire, tile_to_wire,
+                       unit_from_wire, unit_to_wire)
 from ..scene.scene_data import SceneData
 from ..render.work import RenderSettings, TileResult
 
@@ -51,8 +52,7 @@ PHASES = ("load", "bvh", "trace", "transfer", "idle")
 # traced one), doubling each time that finds nothing, to at most STEAL_RETRY_CAP seconds: a few rounds while the
 # frame's last units are traced, a few messages a second per idle actor if a frame waits longer.
 STEAL_RETRY_FIRST, STEAL_RETRY_CAP = 0.005, 0.25
-# A victim whose paths take more than this many times the thief's (a slower or busier host) gives away even its
-# last queued unit, since the thief will finish it sooner; a thief that much slower than its victim gets nothing.
+# A victim whose paths take more than this many times the thief's gives away even its last queued unit.
 SLOW_VICTIM_FACTOR = 2.0
 
 
@@ -127,6 +127,8 @@ class RenderingActor(Actor):
         self._start_clock()
         try:
             p = require(msg.payload, ("render", "frame", "hash", "settings", "scene"), "SCENE")
+            if not isinstance(p["hash"], str) or not is_int(p["frame"]):
+                raise PayloadError("a SCENE needs a hash string and an integer frame")
             settings = settings_from_wire(p["settings"])
             groups = p.get("groups", {})
             if not isinstance(groups, dict):
@@ -211,7 +213,8 @@ class RenderingActor(Actor):
         try:
             p = require(msg.payload, ("frame", "round", "steal", "hops", "lost"), "END_OF_FRAME")
             if not isinstance(p["lost"], list) or not all(isinstance(n, str) for n in p["lost"]) or \
-                    not isinstance(p["hops"], int):
+                    not isinstance(p["hops"], int) or not is_int(p["frame"]) or not is_int(p["round"]) or \
+                    not isinstance(p["steal"], bool):
                 raise PayloadError("END_OF_FRAME needs an integer hop budget and a list of lost actor names")
         except PayloadError as err:
             return self._reject(msg, err)
@@ -267,8 +270,10 @@ class RenderingActor(Actor):
         t0 = self._clock()
         try:
             p = require(msg.payload, ("thief", "frame", "ticket", "hops", "direction"), "STEAL")
-            if p["thief"] not in self.channels or not isinstance(p["hops"], int) or \
-                    not isinstance(p["direction"], int) or not isinstance(p.get("lost", []), list):
+            lost = p.get("lost", [])
+            if not isinstance(p["thief"], str) or p["thief"] not in self.channels or not isinstance(p["hops"], int) \
+                    or not isinstance(p["direction"], int) or not isinstance(lost, list) or \
+                    not all(isinstance(n, str) for n in lost):
                 raise PayloadError(f"STEAL from an unknown thief or with a malformed hop budget: {p!r:.120}")
         except PayloadError as err:
             return self._reject(msg, err)
@@ -276,16 +281,14 @@ class RenderingActor(Actor):
         # STEAL outranks END_OF_FRAME, so the thief may know of a lost actor before this actor does.
         self._lost.update(p.get("lost", ()))
         spare = self.mailbox.count(M.RAY)
-        # The thief's speed relative to this actor's, from their trace times per path: above 1 when this actor is
-        # the slower or busier host, below 1 when the thief is.
-        theirs, mine = p.get("path_seconds"), self._path_seconds()
-        speed = mine / theirs if isinstance(theirs, float) and theirs > 0 and mine else 1.0
-        # Shared by speed between this actor, this thief and every thief whose STEAL waits here too (taken as fast
-        # as this one): halving for each in turn would leave the first one most of a straggler's queue to trace
-        # alone. The last queued unit goes only to a much faster thief, and nothing to a much slower one.
-        share = min(spare, int(spare * speed / (speed * (1 + self.mailbox.count(M.STEAL)) + 1) + 0.5))
-        if speed * SLOW_VICTIM_FACTOR < 1 or (spare == 1 and speed < SLOW_VICTIM_FACTOR):
-            share = 0
+        # Shared evenly between this actor, this thief and every thief whose STEAL waits here too: halving for each
+        # in turn would leave the first one most of a straggler's queue to trace alone.
+        share = max(1, int(spare / (2 + self.mailbox.count(M.STEAL)) + 0.5)) if spare >= 2 else 0
+        if spare == 1:
+            # The last queued unit goes only to a thief whose paths take less than half this actor's time (this
+            # actor is a slower or busier host), which will finish it sooner.
+            theirs, mine = p.get("path_seconds"), self._path_seconds()
+            share = int(isinstance(theirs, float) and mine is not None and 0 < SLOW_VICTIM_FACTOR * theirs < mine)
         if share:
             units = [m.payload for m in self.mailbox.take(M.RAY, share)]
             self.send(thief, M.TRANSFER, {"frame": p["frame"], "ticket": p["ticket"], "units": units})
@@ -306,7 +309,7 @@ class RenderingActor(Actor):
         t0 = self._clock()
         try:
             p = require(msg.payload, ("frame", "ticket", "units"), "TRANSFER")
-            if not isinstance(p["units"], list):
+            if not isinstance(p["units"], list) or not is_int(p["ticket"]):
                 raise PayloadError(f"TRANSFER units must be a list, not {type(p['units']).__name__}")
             units = [unit_from_wire(u) for u in p["units"]]
         except PayloadError as err:
@@ -347,7 +350,8 @@ class RenderingActor(Actor):
         messages = {str(k): int(v) for k, v in (self.counters - self._counters_at_start).items()}
         return {"actor": self.name, "frame": frame, "units": self._units, "rays": self._rays,
                 "steals_sent": self._steals_sent, "steals_served": self._steals_served,
-                "steals_relayed": self._steals_relayed, "steal_retries": self._steal_retries, "units_in": self._units_in, "units_out": self._units_out,
+                "steals_relayed": self._steals_relayed, "steal_retries": self._steal_retries,
+                "units_in": self._units_in, "units_out": self._units_out,
                 "bad_messages": self._bad, "messages": messages, "time": times, "wall": wall,
                 "cpu": {"trace": self._cpu_trace, "total": cpu}}
 
