@@ -48,6 +48,9 @@ MISSING_GRACE_FLOOR, MISSING_GRACE_FACTOR, MISSING_RETRIES = 1.0, 4.0, 3
 # varies with the paths' lengths, but not by more than a factor of a few between units of the same size.
 SILENCE_FACTOR = 20.0
 SILENCE_FLOOR = 60.0
+# Before its HELLO an actor may still be starting (a new process imports and loads its compiled kernels) and loads
+# the scene and builds its BVH: it is given at least this long.
+LOADING_SILENCE_FLOOR = 10.0
 
 
 def plan_frame(settings: RenderSettings, frame: int, first_id: int = 0, tile: int = TILE_SIZE,
@@ -176,15 +179,16 @@ class Master(Actor):
         return by_actor
 
     def silent(self, floor: float = SILENCE_FLOOR) -> list[str]:
-        """The actor taken as hung, if any, for the host to stop and report lost: of the live actors that have not
-        asked to terminate and have sent nothing for longer than max(floor, SILENCE_FACTOR × the slowest unit so
-        far), the longest silent one that was issued outstanding units, else the longest silent one. One at a
-        time, because a thief waiting for a hung victim's answer is silent too; the new round that the loss
-        opens frees it."""
+        """The actor taken as hung, if any, for the host to stop and report lost: of the live actors that the
+        frame waits on (for a HELLO, a request to terminate or STATS) and have sent nothing for longer than
+        max(floor, SILENCE_FACTOR × the slowest unit so far) — while loading, max(floor, LOADING_SILENCE_FLOOR) —
+        the longest silent one that was issued outstanding units, else the longest silent one. One at a time,
+        because a thief waiting for a hung victim's answer is silent too; the new round that the loss opens frees
+        it."""
         waited_for = {"loading": self.ready, "tracing": self.asked, "stats": self.stats}.get(self.phase)
         if waited_for is None:
             return []
-        limit = max(floor, SILENCE_FACTOR * self.slowest_unit)
+        limit = max(floor, LOADING_SILENCE_FLOOR if self.phase == "loading" else SILENCE_FACTOR * self.slowest_unit)
         now = self._clock()
         quiet = {a: now - self.heard.get(a, now) for a in self.live if a not in waited_for}
         quiet = {a: q for a, q in quiet.items() if q > limit}
