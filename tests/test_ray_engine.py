@@ -203,6 +203,10 @@ def test_a_node_removed_mid_frame_loses_only_its_actor(cluster, cornell, local_i
             cluster.remove_node(extra)
         if where is not None:
             _end(where["pid"])
+        # The next test's engine counts the cluster's CPUs: the removed node's must be gone from them first.
+        deadline = time.monotonic() + 60
+        while ray.cluster_resources().get("CPU", 0) > 3 and time.monotonic() < deadline:
+            time.sleep(0.2)
     _check_survived(result, victim, tiles, local_image)
 
 
