@@ -26,8 +26,7 @@ from typing import Callable
 
 from troupe.protocol import Message, MessageType, encode
 
-from ..frame.master import (DEFAULT_HOPS, MISSING_GRACE_FACTOR, MISSING_GRACE_FLOOR, SAMPLES_PER_UNIT, TILE_SIZE,
-                            Master, RenderFailed, frame_units)
+from ..frame.master import DEFAULT_HOPS, SAMPLES_PER_UNIT, TILE_SIZE, Master, RenderFailed, frame_units
 from ..frame.payloads import scene_digest
 from ..frame.rasterizer import Rasterizer
 from ..frame.rendering_actor import RenderingActor, neighbour_table
@@ -195,14 +194,13 @@ class SimulatedEngine:
         """Every actor has asked to terminate with units missing: tick the master, as the other engines do between
         messages, once its grace period is over (it re-issues them if no TILE came meanwhile)."""
         host = self._hosts["master"]
-        grace = max(MISSING_GRACE_FLOOR, MISSING_GRACE_FACTOR * master.slowest_unit)
 
         def tick() -> None:
             host.t = max(host.t, self._events.now)
             self._events.running = host
             master.tick()
 
-        self._events.at(max(self._events.now, master.idle_since + grace), tick)
+        self._events.at(max(self._events.now, master.idle_since + master.missing_grace), tick)
 
     def _build_troupe(self, scene: SceneData, settings: RenderSettings) -> Master:
         events, names = self._events, self.names()

@@ -196,13 +196,18 @@ class Master(Actor):
         suspects = [a for a in quiet if a in holders] or list(quiet)
         return [max(suspects, key=quiet.get)] if suspects else []
 
+    @property
+    def missing_grace(self) -> float:
+        """How long every actor must have been idle, with no TILE coming, before `tick` re-issues missing units."""
+        return max(MISSING_GRACE_FLOOR, MISSING_GRACE_FACTOR * self.slowest_unit)
+
     def tick(self) -> None:
         """Called by the hosting engine between messages. Re-issues the units whose TILE never came back once
         every live actor has been idle for the grace period (duplicates of a late TILE are dropped by unit id, so
         handing a unit out twice changes no pixel); after MISSING_RETRIES re-issues the frame fails."""
         if self.phase != "tracing" or self.idle_since is None:
             return
-        if self._clock() - self.idle_since < max(MISSING_GRACE_FLOOR, MISSING_GRACE_FACTOR * self.slowest_unit):
+        if self._clock() - self.idle_since < self.missing_grace:
             return
         missing = self.rasterizer.missing()
         if self.retries >= MISSING_RETRIES:
