@@ -19,7 +19,7 @@ from ray.cluster_utils import Cluster  # noqa: E402
 from troupe.backend.engines import ray as ray_engine, ray_hosting  # noqa: E402
 from troupe.backend.engines.local import LocalEngine  # noqa: E402
 from troupe.backend.frame.master import RenderFailed, plan_frame  # noqa: E402
-from troupe.backend.engines.ray import (RayEngine, VersionMismatch, check_versions, mismatch_from_ray,  # noqa: E402
+from troupe.backend.engines.ray import (RayEngine, RayEngineError, VersionMismatch, check_versions, mismatch_from_ray,  # noqa: E402
                                        version_differences)
 from troupe.backend.render.work import RenderSettings  # noqa: E402
 
@@ -355,3 +355,45 @@ def _end(pid: int) -> None:
             os.kill(pid, sig)
         except ProcessLookupError:
             return
+
+
+# What Ray 2.61's client proxy returned in CI when the per-client server's shim exited under load (abridged).
+_ZOMBIE_SPECIFIC_SERVER = ConnectionAbortedError(
+    "Initialization failure from server:\nTraceback (most recent call last):\n"
+    '  File "ray/util/client/server/proxier.py", line 750, in Datapath\n'
+    "    if not self.proxy_manager.start_specific_server(\n"
+    '  File "ray/util/client/server/proxier.py", line 387, in start_specific_server\n'
+    "    cmd = psutil_proc.cmdline()\n"
+    "psutil.ZombieProcess: PID still exists but it's a zombie (pid=27007)\n")
+
+
+def test_a_client_session_whose_server_died_while_starting_is_tried_again(monkeypatch, caplog):
+    calls = []
+
+    def init(**kwargs):
+        calls.append(kwargs["address"])
+        if len(calls) == 1:
+            raise _ZOMBIE_SPECIFIC_SERVER
+
+    monkeypatch.setattr(ray_engine.ray, "is_initialized", lambda: False)
+    monkeypatch.setattr(ray_engine.ray, "init", init)
+    with caplog.at_level("WARNING"):
+        RayEngine(address="ray://10.0.0.1:10001").connect()
+    assert calls == ["ray://10.0.0.1:10001"] * 2
+    assert "failed to start a session; trying again" in caplog.text
+
+
+def test_a_client_session_that_keeps_failing_or_fails_otherwise_is_a_clear_error(monkeypatch):
+    def init(**kwargs):
+        raise _ZOMBIE_SPECIFIC_SERVER
+
+    monkeypatch.setattr(ray_engine.ray, "is_initialized", lambda: False)
+    monkeypatch.setattr(ray_engine.ray, "init", init)
+    with pytest.raises(RayEngineError, match="cannot connect to the Ray cluster at ray://10.0.0.1:10001"):
+        RayEngine(address="ray://10.0.0.1:10001").connect()
+    # Joining a cluster directly has no client server to restart: the first failure is the answer.
+    calls = []
+    monkeypatch.setattr(ray_engine.ray, "init", lambda **kwargs: calls.append(1) or init())
+    with pytest.raises(RayEngineError, match="10.0.0.1:6379"):
+        RayEngine(address="10.0.0.1:6379").connect()
+    assert calls == [1]

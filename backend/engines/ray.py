@@ -505,8 +505,14 @@ def _by_node(where: dict[str, dict]) -> dict[str, dict]:
             for node, names in nodes.items()}
 
 
+# What Ray's client proxy says when the per-client server it starts dies or never comes up; both are Ray's own races
+# under load (the server's shim exits before the proxy reads its command line), not a fault of the cluster.
+_CLIENT_SERVER_START_FAILURES = ("Starting Ray client server failed", "in start_specific_server")
+
+
 def _client_server_died(address: str | None, err: BaseException) -> bool:
-    return bool(address) and address.startswith("ray://") and "Starting Ray client server failed" in str(err)
+    return (bool(address) and address.startswith("ray://")
+            and any(failure in str(err) for failure in _CLIENT_SERVER_START_FAILURES))
 
 
 def _first_line(err: BaseException) -> str:

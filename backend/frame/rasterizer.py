@@ -130,7 +130,9 @@ class Rasterizer:
     def _finite(self, values: np.ndarray) -> np.ndarray:
         # One float64 sum is finite exactly when every float32 value is (it cannot overflow), and costs less than
         # an elementwise test; only a tile with a bad value pays for the second look.
-        if math.isfinite(values.sum(dtype=np.float64)):
+        with np.errstate(invalid="ignore", over="ignore"):  # +inf and -inf sum to NaN: the case looked for
+            total = values.sum(dtype=np.float64)
+        if math.isfinite(total):
             return values
         bad = ~np.isfinite(values)
         self.nonfinite += int(bad.sum())
