@@ -1,8 +1,9 @@
 """The render session: the backend that stays warm between renders, and the render of one frame into Blender.
 
 Blender is the master and rasterizer actor here: `Session.render` exports the depsgraph to USD, loads it into
-Troupe's SceneData, and runs the local engine's master in a helper thread while Blender's render thread draws each
-TILE as it arrives, shows progress and watches for Esc. The engine (its actor processes and the scene they hold)
+Troupe's SceneData, and runs the engine's frame in a helper thread while Blender's render thread draws each tile
+as the engine's rasterizer has it, shows progress and watches for Esc. The add-on uses only the engine interface
+(`troupe.backend.engines.engine.Engine`): start, render, cancel, close. The engine (its actor processes and the scene they hold)
 is kept between renders, so the next F12 press or animation frame starts at once; of the scene, only the array
 groups whose content hash changed are sent again (a frame where only the camera moved sends only the camera, and
 the actors keep their BVH). `free()` stops everything; it runs when the add-on is disabled and when Blender exits.
@@ -11,10 +12,8 @@ from __future__ import annotations
 
 import atexit
 import contextlib
-import multiprocessing
 import os
 import queue
-import signal
 import socket
 import sys
 import threading
@@ -91,14 +90,6 @@ def _plain_main():
         sys.modules["__main__"] = main
 
 
-def _lower_priority(pids: list[int]) -> None:
-    """Run the actors below Blender's own priority: they take every core, and the interface must still see Esc."""
-    for pid in pids:
-        with contextlib.suppress(ProcessLookupError, PermissionError):
-            if os.getpriority(os.PRIO_PROCESS, pid) < ACTOR_NICENESS:
-                os.setpriority(os.PRIO_PROCESS, pid, ACTOR_NICENESS)
-
-
 def _check_reachable(address: str) -> None:
     """Fail at once, with the address in the message, where connecting would only time out much later."""
     host, _, port = address.removeprefix("ray://").rpartition(":")
@@ -117,42 +108,53 @@ def camera_space(normals: np.ndarray, camera_to_world: np.ndarray) -> np.ndarray
     return (normals @ axes * (1.0, 1.0, -1.0)).astype(np.float32)
 
 
+@dataclass
+class TileView:
+    """What the render thread shows of one new tile: its rectangle's mean so far, as the engine's rasterizer
+    holds it (the add-on sums nothing itself), and the frame's progress with it."""
+
+    x0: int
+    y0: int
+    rgb: np.ndarray  # (h, w, 3) float32
+    albedo: np.ndarray | None
+    normal: np.ndarray | None
+    progress: float  # fraction of the frame's units in
+    rays: int  # the tile's rays
+
+
 class Film:
     """The Blender render result as tiles arrive: each pixel shows the mean of its samples in so far.
 
-    Tiles are summed here and drawn at most every DRAW_SECONDS, as one rectangle around all that changed: a
-    redraw per tile would keep Blender's interface too busy to notice Esc. With `camera_to_world` given, the
-    denoising passes (DENOISING_PASSES) are summed and drawn with the image.
+    Tiles are drawn at most every DRAW_SECONDS, as one rectangle around all that changed: a redraw per tile would
+    keep Blender's interface too busy to notice Esc. With `camera_to_world` given, the denoising passes
+    (DENOISING_PASSES) are drawn with the image.
     """
 
     def __init__(self, engine, width: int, height: int, camera_to_world: np.ndarray | None = None):
         self.engine, self.width, self.height = engine, width, height
         self.camera_to_world = camera_to_world
-        self.sums = np.zeros((height, width, 3), np.float64)
-        self.counts = np.zeros((height, width), np.int64)
-        self.features = np.zeros((2, height, width, 3), np.float64) if camera_to_world is not None else None
+        self.rgb = np.zeros((height, width, 3), np.float32)
+        self.features = np.zeros((2, height, width, 3), np.float32) if camera_to_world is not None else None
         self._dirty: list[int] | None = None  # x0, y0, x1, y1 of what changed since the last draw
         self._drawn = 0.0
 
-    def add(self, tile) -> None:
-        u = tile.unit
-        self.sums[u.y0:u.y1, u.x0:u.x1] += tile.sums
-        self.counts[u.y0:u.y1, u.x0:u.x1] += u.samples
-        if self.features is not None:
-            self.features[0, u.y0:u.y1, u.x0:u.x1] += tile.albedo
-            self.features[1, u.y0:u.y1, u.x0:u.x1] += tile.normal
+    def add(self, view: TileView) -> None:
+        h, w = view.rgb.shape[:2]
+        x0, y0, x1, y1 = view.x0, view.y0, view.x0 + w, view.y0 + h
+        self.rgb[y0:y1, x0:x1] = view.rgb
+        if self.features is not None and view.albedo is not None:
+            self.features[0, y0:y1, x0:x1] = view.albedo
+            self.features[1, y0:y1, x0:x1] = view.normal
         d = self._dirty
-        self._dirty = [u.x0, u.y0, u.x1, u.y1] if d is None else \
-            [min(d[0], u.x0), min(d[1], u.y0), max(d[2], u.x1), max(d[3], u.y1)]
+        self._dirty = [x0, y0, x1, y1] if d is None else [min(d[0], x0), min(d[1], y0), max(d[2], x1), max(d[3], y1)]
 
     def draw(self, now: float) -> bool:
         """Show what changed, if the last draw is at least DRAW_SECONDS old; True if it drew."""
         if self._dirty is None or now - self._drawn < DRAW_SECONDS:
             return False
         x0, y0, x1, y1 = self._dirty
-        counts = np.maximum(self.counts[y0:y1, x0:x1], 1)[..., None]
-        features = None if self.features is None else self.features[:, y0:y1, x0:x1] / counts
-        self._write(x0, y0, self.sums[y0:y1, x0:x1] / counts, features)
+        features = None if self.features is None else self.features[:, y0:y1, x0:x1]
+        self._write(x0, y0, self.rgb[y0:y1, x0:x1], features)
         self._dirty, self._drawn = None, now
         return True
 
@@ -189,24 +191,26 @@ def _set_pixels(render_pass, rgba: np.ndarray) -> None:
 class Progress:
     """Blender's progress bar and statistics line: samples done, actors, rays per second."""
 
-    def __init__(self, engine, spp: int, units: int, actors: int):
-        self.engine, self.spp, self.units, self.actors = engine, spp, units, actors
+    def __init__(self, engine, spp: int, actors: int):
+        self.engine, self.spp, self.actors = engine, spp, actors
         self.started = time.perf_counter()
-        self.done = self.rays = 0
+        self.done = 0.0
+        self.rays = 0
 
-    def add(self, tile) -> None:
-        self.done += 1
-        self.rays += tile.rays
+    def add(self, view: TileView) -> None:
+        self.done = max(self.done, view.progress)
+        self.rays += view.rays
 
     def show(self) -> None:
         rate = self.rays / max(time.perf_counter() - self.started, 1e-9)
-        self.engine.update_progress(self.done / self.units)
-        self.engine.update_stats("", f"Troupe | Sample {self.spp * self.done // self.units}/{self.spp} | "
+        self.engine.update_progress(self.done)
+        self.engine.update_stats("", f"Troupe | Sample {int(self.spp * self.done)}/{self.spp} | "
                                      f"{self.actors} actors | {rate:,.0f} rays/s")
 
 
 class FrameJob:
-    """One frame rendered by the backend in a helper thread; its tiles wait in a queue for Blender's thread."""
+    """One frame rendered by the backend in a helper thread; what its tiles show waits in a queue for Blender's
+    thread."""
 
     def __init__(self, backend, scene_data, settings, steal: bool, frame: int):
         self.backend = backend
@@ -228,16 +232,9 @@ class FrameJob:
         self._thread.join()
 
     def cancel(self) -> None:
-        """Stop the frame at once. The master's event loop sees stop() from another thread within its idle
-        timeout, and render() then stops the actors; they are terminated first because a polite SHUTDOWN waits in
-        their queues behind the frame's RAY backlog, and they hold nothing worth saving."""
+        """Stop the frame at once: the engine's render ends with RenderCancelled and stops its actors."""
         self.cancelled.set()
-        master = getattr(self.backend, "_master", None)
-        if master is not None:
-            master.stop()
-        for pid in getattr(self.backend, "pids", []):  # local actors; a cluster's are stopped by close()
-            with contextlib.suppress(ProcessLookupError):
-                os.kill(pid, signal.SIGTERM)
+        self.backend.cancel()
 
     def take_tiles(self, timeout: float) -> list:
         """The tiles that arrived, waiting up to `timeout` seconds for the first."""
@@ -252,11 +249,16 @@ class FrameJob:
     def _on_tile(self, tile, rasterizer) -> None:
         if self.cancelled.is_set():
             raise Cancelled()
-        self.tiles.put(tile)
+        u = tile.unit
+        self.tiles.put(TileView(u.x0, u.y0, *rasterizer.tile_preview(u), rasterizer.progress, tile.rays))
 
     def _run(self, scene_data, settings, steal, frame) -> None:
+        from troupe.backend.frame.master import RenderCancelled
+
         try:
             self.result = self.backend.render(scene_data, settings, steal=steal, frame=frame, on_tile=self._on_tile)
+        except RenderCancelled:
+            self.cancelled.set()
         except BaseException as err:  # noqa: BLE001 - handed to Blender's thread, which reports it
             self.error = err
 
@@ -285,8 +287,7 @@ class Session:
         else:
             from troupe.backend.engines.local import LocalEngine
 
-            multiprocessing.set_executable(worker_python())
-            self.backend = LocalEngine(actors=config.actors or None)
+            self.backend = LocalEngine(actors=config.actors or None, niceness=ACTOR_NICENESS, python=worker_python())
         self.config = config
         return self.backend
 
@@ -298,7 +299,6 @@ class Session:
     def render(self, engine, depsgraph) -> None:
         """Render the depsgraph's scene at its current frame into `engine`'s result. Raises TroupeError (and the
         export's and loader's errors) with a message for the user; returns quietly when the user cancels."""
-        from troupe.backend.frame.master import plan_frame
         from troupe.backend.scene.usd_loader import load_stage
 
         scene = depsgraph.scene
@@ -317,19 +317,17 @@ class Session:
         backend = self._backend(BackendConfig(props.backend, props.actors, props.backend_address))
         with _plain_main():
             backend.start()
-        _lower_priority(getattr(backend, "pids", []))
         if passes:  # the render result holds only Combined unless the engine adds its passes, as Cycles does
             for name, channels, chan_id, _ in DENOISING_PASSES:
                 engine.add_pass(name, channels, chan_id, layer=depsgraph.view_layer.name)
         film = Film(engine, settings.width, settings.height, scene_data.camera.to_world if passes else None)
-        units = len(plan_frame(settings, frame))
         job = FrameJob(backend, scene_data, settings, props.use_load_balancing, frame)
-        progress = Progress(engine, settings.spp, units, backend.actors)
+        progress = Progress(engine, settings.spp, backend.actors)
         job.start()
         while job.running or not job.tiles.empty():
-            for tile in job.take_tiles(POLL_SECONDS):
-                film.add(tile)
-                progress.add(tile)
+            for view in job.take_tiles(POLL_SECONDS):
+                film.add(view)
+                progress.add(view)
             if film.draw(time.perf_counter()):
                 progress.show()
             if engine.test_break() and not job.cancelled.is_set():

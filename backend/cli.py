@@ -136,6 +136,7 @@ def main(argv: list[str] | None = None) -> int:
 
 def _render(args) -> int:
     from .engines.faults import Faults, FaultSpecError
+    from .frame.adaptive import render_adaptive
     from .frame.image_io import write_exr, write_png
     from .frame.master import RenderFailed
     from .scene.usd_loader import SceneError, load_usd
@@ -170,12 +171,14 @@ def _render(args) -> int:
             tqdm(total=width * height * args.spp, unit="path", unit_scale=True, desc=path.name,
                  disable=None) as bar:
         try:
+            show = lambda tile, _: bar.update(tile.unit.paths)  # noqa: E731
             if args.noise_threshold is None:
-                result = engine.render(scene, settings, steal=args.steal, frame=args.frame,
-                                       on_tile=lambda tile, _: bar.update(tile.unit.paths), tile=args.tile,
-                                       samples_per_unit=args.samples_per_unit)
+                result = engine.render(scene, settings, steal=args.steal, frame=args.frame, on_tile=show,
+                                       tile=args.tile, samples_per_unit=args.samples_per_unit)
             else:
-                result = _render_adaptive(engine, scene, settings, args, bar)
+                result = render_adaptive(engine, scene, settings, args.noise_threshold, args.min_spp,
+                                         frame=args.frame, steal=args.steal, on_tile=show, tile=args.tile,
+                                         samples_per_unit=args.samples_per_unit)
         except RenderFailed as err:
             bar.close()
             print(f"troupe: render failed: {err}", file=sys.stderr)
@@ -194,24 +197,10 @@ def _render(args) -> int:
     print(f"troupe: wrote {args.output} ({width}×{height}, {args.spp} spp, {result.actors} actors, "
           f"{result.seconds:.2f} s)", file=sys.stderr)
     if args.stats:
-        print(stats_table(result) if args.noise_threshold is None else adaptive_table(result))
+        print(stats_table(result))
+        if result.adaptive is not None:
+            print(adaptive_table(result))
     return 0
-
-
-def _render_adaptive(engine, scene, settings, args, bar):
-    """An adaptive render (backend/adaptive.py), shaped like a RenderResult for the lines that follow."""
-    import time
-    from types import SimpleNamespace
-
-    from .frame.adaptive import engine_rounds, render_adaptive
-
-    t0 = time.perf_counter()
-    rounds = engine_rounds(engine, scene, settings, steal=args.steal,
-                           on_tile=lambda tile: bar.update(tile.unit.paths))
-    adaptive = render_adaptive(rounds, settings, args.noise_threshold, args.min_spp, frame=args.frame,
-                               tile=args.tile, samples_per_unit=args.samples_per_unit)
-    return SimpleNamespace(image=adaptive.image, albedo=adaptive.albedo, normal=adaptive.normal, adaptive=adaptive,
-                           actors=engine.actors, seconds=time.perf_counter() - t0)
 
 
 def _adaptive_metadata(args, result) -> dict:
@@ -260,7 +249,7 @@ def _scene_path(name: str) -> Path:
 
 def stats_table(result) -> str:
     """Per-actor units, steals, seconds by phase and messages by type, then the frame's totals."""
-    from .engines.local import phase_totals
+    from .frame.result import phase_totals
     from .frame.rendering_actor import PHASES
 
     head = f"{'actor':<10}{'units':>7}{'steals':>8}{'served':>8}{'relayed':>8}{'in':>5}{'out':>5}" + \

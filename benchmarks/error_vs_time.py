@@ -161,7 +161,7 @@ def _engine_cpu(engine) -> float:
 
 def troupe_series(renderer: str, actors: int, scene, args, refs: dict) -> list[dict]:
     """Uniform renders, or adaptive ones for a renderer named *-adaptive, on one warm engine."""
-    from troupe.backend.frame.adaptive import engine_rounds, render_adaptive
+    from troupe.backend.frame.adaptive import render_adaptive
     from troupe.backend.engines.local import LocalEngine
     from troupe.backend.render.work import RenderSettings
 
@@ -172,7 +172,7 @@ def troupe_series(renderer: str, actors: int, scene, args, refs: dict) -> list[d
             settings = RenderSettings(256, 256, args.adaptive_cap, args.max_depth, args.seed)
             for threshold in args.thresholds:
                 cpu, t0 = _engine_cpu(engine), time.perf_counter()
-                result = render_adaptive(engine_rounds(engine, scene, settings), settings, threshold, args.min_spp)
+                result = render_adaptive(engine, scene, settings, threshold, args.min_spp).adaptive
                 seconds, cpu = time.perf_counter() - t0, _engine_cpu(engine) - cpu
                 rows.append(_row(renderer, result.image, seconds, cpu, result.paths, refs, threshold=threshold))
         else:
@@ -189,7 +189,7 @@ def troupe_series(renderer: str, actors: int, scene, args, refs: dict) -> list[d
 def tracer_series(renderer: str, scene, args, refs: dict) -> list[dict]:
     """The tracer alone in this process, rounds traced one unit after another; uniform is threshold 0, which is
     bitwise the uniform render (tests/test_adaptive.py)."""
-    from troupe.backend.frame.adaptive import render_adaptive, tracer_rounds
+    from troupe.backend.frame.adaptive import trace_adaptive
     from troupe.backend.render.tracer import PathTracer
     from troupe.backend.render.work import RenderSettings
 
@@ -200,7 +200,7 @@ def tracer_series(renderer: str, scene, args, refs: dict) -> list[dict]:
         settings = RenderSettings(256, 256, spp, args.max_depth, args.seed)
         tracer = PathTracer(scene, settings)
         with anchors.Stopwatch() as watch:
-            result = render_adaptive(tracer_rounds(tracer), settings, threshold, args.min_spp)
+            result = trace_adaptive(tracer, settings, threshold, args.min_spp)
         rows.append(_row(renderer, result.image, watch.seconds, watch.cpu_seconds, result.paths, refs,
                          **({"threshold": threshold} if threshold else {"spp": spp})))
     return rows
@@ -231,7 +231,7 @@ def paper_reference(name: str, scene, max_depth: int) -> np.ndarray:
 
 def paper_series(names: list[str], args) -> list[dict]:
     """Troupe's tracer alone on each paper scene, uniform and adaptive, against its Troupe reference."""
-    from troupe.backend.frame.adaptive import render_adaptive, tracer_rounds
+    from troupe.backend.frame.adaptive import trace_adaptive
     from troupe.backend.render.tracer import PathTracer
     from troupe.backend.scene.usd_loader import load_usd
     from troupe.backend.render.work import RenderSettings
@@ -247,7 +247,7 @@ def paper_series(names: list[str], args) -> list[dict]:
             settings = RenderSettings(w, h, spp, args.max_depth, args.seed)
             tracer = PathTracer(scene, settings)
             with anchors.Stopwatch() as watch:
-                result = render_adaptive(tracer_rounds(tracer), settings, threshold, args.min_spp)
+                result = trace_adaptive(tracer, settings, threshold, args.min_spp)
             error = anchors.relative_mse(result.image, reference)
             rows.append({"scene": name, "renderer": renderer, "spp": spp if not threshold else "",
                          "noise_threshold": threshold or "", "seconds": watch.seconds,

@@ -38,7 +38,8 @@ from pathlib import Path
 
 import numpy as np
 
-from troupe.backend.engines.local import DEFAULT_TRACER, LocalEngine, load_object
+from troupe.backend.engines.engine import DEFAULT_TRACER, load_object
+from troupe.backend.engines.local import LocalEngine
 from troupe.backend.engines.simulated import LOSSES, SimulatedEngine
 from troupe.backend.engines.simulated_calibration import (describe, measure_local_transport,
                                                           measure_message_costs, measure_setup,

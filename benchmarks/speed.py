@@ -138,7 +138,8 @@ def run_troupe(scene, settings, actors: int) -> dict:
     (the master and rasterizer)."""
     from dataclasses import replace
 
-    from troupe.backend.engines.local import LocalEngine, phase_totals
+    from troupe.backend.engines.local import LocalEngine
+    from troupe.backend.frame.result import phase_totals
 
     with LocalEngine(actors=actors) as engine:
         engine.render(scene, replace(settings, spp=1))

@@ -1,12 +1,13 @@
 """Adaptive sampling: the error estimator, the allocation of samples to tiles, and determinism on the engine."""
 from __future__ import annotations
 
+from dataclasses import astuple
+
 import numpy as np
 import pytest
 
 from troupe.backend.render import rng
-from troupe.backend.frame.adaptive import (AdaptiveSampler, engine_rounds, relative_error, render_adaptive,
-                                     tracer_rounds)
+from troupe.backend.frame.adaptive import AdaptiveSampler, relative_error, render_adaptive, trace_adaptive
 from troupe.backend.frame.master import plan_frame
 from troupe.backend.frame.rasterizer import Rasterizer
 from troupe.backend.render.work import RenderSettings, TileResult, WorkUnit
@@ -72,7 +73,7 @@ class NoisyRightHalf:
 
 
 def _render(settings, threshold, min_spp=16, tile=16, sigma=2.0):
-    return render_adaptive(tracer_rounds(NoisyRightHalf(settings, sigma)), settings, threshold, min_spp, tile=tile)
+    return trace_adaptive(NoisyRightHalf(settings, sigma), settings, threshold, min_spp, tile=tile)
 
 
 def test_noiseless_tiles_stop_after_round_zero_and_noisy_ones_go_on():
@@ -106,25 +107,49 @@ def test_samples_never_exceed_the_cap_and_ranges_sit_on_the_unit_grid():
     settings = RenderSettings(48, 40, spp=100)
     sampler = AdaptiveSampler(settings, noise_threshold=0.001, min_spp=5, tile=16)
     tracer = NoisyRightHalf(settings)
-    while units := sampler.next_round():
+    units, rasterizer, first = sampler.first_round(), None, 0
+    while units:
         assert all(u.s0 % 16 == 0 and (u.s1 % 16 == 0 or u.s1 == settings.spp) for u in units)
         assert all(u.samples <= 16 for u in units)
-        sampler.add([tracer.trace(u) for u in units])
-    result = sampler.result()
+        units = [WorkUnit(first + i, *astuple(u)[1:]) for i, u in enumerate(units)]
+        first += len(units)
+        if rasterizer is None:
+            rasterizer = Rasterizer(settings.width, settings.height, settings.spp, units)
+        else:
+            rasterizer.extend(units)
+        for u in units:
+            rasterizer.add(tracer.trace(u))
+        units = sampler.next_round(rasterizer)
+    result = sampler.result(rasterizer)
     assert result.samples.max() == 100
     assert result.samples.min() == 16  # min_spp 5 rounds up to the unit grid; the flat half stops there
 
 
-def test_a_round_must_come_back_whole():
+def test_a_round_is_planned_only_from_a_whole_one_of_its_own():
     settings = RenderSettings(32, 32, spp=64)
     sampler = AdaptiveSampler(settings, 0.05)
-    units = sampler.next_round()
+    units = sampler.first_round()
     tracer = NoisyRightHalf(settings)
+    rasterizer = Rasterizer(settings.width, settings.height, settings.spp, units)
+    for u in units[:-1]:
+        rasterizer.add(tracer.trace(u))
     with pytest.raises(ValueError, match="missing"):
-        sampler.add([tracer.trace(u) for u in units[:-1]])
-    foreign = WorkUnit(99, 0, 0, 0, 32, 32, 100, 116)
-    with pytest.raises(ValueError, match="did not issue"):
-        sampler.add([tracer.trace(foreign)])
+        sampler.next_round(rasterizer)
+    # A frame that holds other samples than the ones planned (here, the uniform plan's) is not this sampler's.
+    uniform = plan_frame(settings, frame=0)
+    other = Rasterizer(settings.width, settings.height, settings.spp, uniform)
+    for u in uniform:
+        other.add(tracer.trace(u))
+    with pytest.raises(ValueError, match="does not hold the rounds"):
+        sampler.next_round(other)
+
+
+def test_a_later_round_must_lie_after_the_samples_before_it():
+    settings = RenderSettings(32, 32, spp=64)
+    units = plan_frame(settings, frame=0)
+    rasterizer = Rasterizer(settings.width, settings.height, settings.spp, units[1:])
+    with pytest.raises(ValueError, match="not after the tile's ranges"):
+        rasterizer.extend([WorkUnit(99, *astuple(units[0])[1:])])
 
 
 def test_bad_arguments_are_refused():
@@ -144,7 +169,7 @@ def test_threshold_zero_is_the_uniform_render_bitwise():
     for unit in reversed(units):  # arrival order must not matter
         rasterizer.add(tracer.trace(unit))
     uniform = rasterizer.result()
-    adaptive = render_adaptive(tracer_rounds(tracer), settings, 0.0, min_spp=1)
+    adaptive = trace_adaptive(tracer, settings, 0.0, min_spp=1)
     assert len(adaptive.rounds) > 1
     for a, b in ((adaptive.image, uniform.image), (adaptive.even, uniform.even), (adaptive.odd, uniform.odd)):
         assert a.tobytes() == b.tobytes()
@@ -164,11 +189,15 @@ def test_adaptive_renders_are_bitwise_identical_across_actors_and_stealing():
     results = []
     for actors, steal in ((1, True), (2, True), (2, False), (3, True)):
         with LocalEngine(actors=actors) as engine:
-            results.append(render_adaptive(engine_rounds(engine, scene, settings, steal=steal), settings, 0.06,
-                                           min_spp=16))
+            rendered = render_adaptive(engine, scene, settings, 0.06, min_spp=16, steal=steal)
+            assert rendered.image.tobytes() == rendered.adaptive.image.tobytes()
+            # Every round's units were traced within the one frame session whose statistics the result holds.
+            rounds = rendered.adaptive.rounds
+            assert len(rounds) > 1 and sum(s["units"] for s in rendered.actor_stats.values()) == sum(rounds)
+            results.append(rendered.adaptive)
             if actors == 1:
                 uniform = engine.render(scene, settings)
-                exhaustive = render_adaptive(engine_rounds(engine, scene, settings), settings, 0.0)
+                exhaustive = render_adaptive(engine, scene, settings, 0.0).adaptive
     first = results[0]
     assert len(np.unique(first.samples)) > 1  # some tiles stopped before others: the rounds were adaptive
     for other in results[1:]:

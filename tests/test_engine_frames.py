@@ -100,9 +100,9 @@ def test_a_worker_maps_only_new_groups_and_unmaps_what_no_open_scene_uses():
     engine = LocalEngine(actors=1)
     try:
         opener = SharedSceneOpener()
-        first = engine._place(tiny_scene())[1]
+        first = engine._place(tiny_scene()).handle
         old, release_old = opener(first)
-        second = engine._place(camera_moved())[1]
+        second = engine._place(camera_moved()).handle
         new, release_new = opener(second)
         old_camera, new_camera = first["groups"]["camera"]["shm"], second["groups"]["camera"]["shm"]
         shared = {g["shm"] for g in second["groups"].values()} - {new_camera}

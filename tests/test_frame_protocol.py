@@ -143,8 +143,7 @@ def test_lost_actor_units_are_reissued_and_the_image_is_unchanged():
         troupe.step()  # until actor-1 is part-way through its block
     victim = troupe.actors.pop("actor-1")
     assert victim.mailbox.count(M.RAY) or troupe.inboxes["actor-1"]
-    troupe.inboxes["master"].append(encode(Message(M.ERROR, "host", {"actor": "actor-1", "lost": True,
-                                                                      "error": "killed"})))
+    troupe.master.lose("actor-1", "killed")  # what the host does when it sees the process gone
     troupe.run()
     assert troupe.master.phase == "done", troupe.master.failure
     assert troupe.master.lost == ["actor-1"] and troupe.master.reissued > 0
@@ -157,10 +156,25 @@ def test_losing_every_actor_fails_the_frame():
     troupe.start()
     for name in list(troupe.actors):
         troupe.actors.pop(name)
-        troupe.inboxes["master"].append(encode(Message(M.ERROR, "host", {"actor": name, "lost": True,
-                                                                          "error": "killed"})))
+        troupe.master.lose(name, "killed")
     troupe.run()
     assert troupe.master.phase == "failed" and "every actor was lost" in troupe.master.failure
+
+
+def test_no_message_can_have_an_actor_taken_as_lost():
+    reference = render(3, seed=4).master.image().image
+    troupe = Troupe(3, seed=4)
+    troupe.start()
+    while troupe.master.phase != "tracing":
+        troupe.step()
+    # A claim by another actor, or by anyone calling itself the host, is only that sender's error report.
+    troupe.inboxes["master"].append(encode(Message(M.ERROR, "actor-0", {"actor": "actor-1", "lost": True,
+                                                                         "error": "killed", "fatal": False})))
+    troupe.inboxes["master"].append(encode(Message(M.ERROR, "host", {"actor": "actor-2", "lost": True,
+                                                                      "error": "killed", "fatal": False})))
+    troupe.run()
+    assert troupe.master.phase == "done" and troupe.master.lost == [] and troupe.master.reissued == 0
+    assert np.array_equal(troupe.master.image().image, reference)
 
 
 def test_a_unit_that_cannot_be_traced_fails_the_frame():

@@ -1,9 +1,9 @@
 """The local engine: rendering actors as OS processes on this machine, the master in the calling process.
 
 embreex holds the GIL while it traverses, so actors are processes, not threads. Every message between them travels
-as the wire bytes of `troupe.protocol.encode` (the same bytes a remote host would receive; nothing is pickled but
-those bytes): into each actor through its own multiprocessing queue, and to the master through one pipe per
-worker. The scene's arrays are placed in shared memory (the paper's relaxed encapsulation), one block per array
+as the wire bytes of `troupe.protocol.encode` (the same bytes a remote host would receive; nothing is pickled), on one pipe per sender and
+receiver (`pipes.py`): the master to each worker and back, and each worker to the peers it may steal from or send
+stolen work to. The scene's arrays are placed in shared memory (the paper's relaxed encapsulation), one block per array
 group (geometry, materials, lights, camera; see `payloads.array_group`); each worker maps them read-only and builds
 its own BVH.
 
@@ -18,23 +18,21 @@ is unchanged: an animation frame where only the camera, lights or materials move
 leaving the `with`) and also runs on an exception, KeyboardInterrupt, SIGTERM (inside `with`, in the main thread)
 and interpreter exit: every worker is stopped and joined (terminated, then killed, if it does not stop in time),
 the shared memory unlinked. A worker that dies mid-frame, or stays silent too long while it holds work (then it is
-killed), is reported to the master, which re-issues its units. `TROUPE_FAULTS` injects faults into every message
+killed), is reported to the master, which re-issues its units. `cancel()` stops a render from any thread. `TROUPE_FAULTS` injects faults into every message
 between the master and the workers and between workers (`faults.py`).
 """
 from __future__ import annotations
 
-import collections
-import importlib
+import contextlib
 import logging
 import multiprocessing as mp
+import multiprocessing.spawn
 import os
-import queue
+import resource
 import signal
 import threading
 import time
 import weakref
-from dataclasses import dataclass, field
-from multiprocessing import connection as mp_connection
 from multiprocessing import shared_memory
 from typing import Callable
 
@@ -42,95 +40,19 @@ import numpy as np
 
 from troupe.protocol import Message, MessageType, encode
 
+from .engine import DEFAULT_TRACER, HostedEngine, Placement, load_object, warm_tracer
 from .faults import KILLED_EXIT_CODE, Faults
-from ..frame.master import (DEFAULT_HOPS, SAMPLES_PER_UNIT, SILENCE_FACTOR, SILENCE_FLOOR, TILE_SIZE, Master,
-                            RenderCancelled, RenderFailed, frame_units)
+from .pipes import PipeReader, PipeWriter, Post
+from ..frame.master import DEFAULT_HOPS, SILENCE_FACTOR, SILENCE_FLOOR, Master
 from ..frame.payloads import group_arrays, group_digests, scene_digest
-from ..frame.rasterizer import FrameImage, Rasterizer
-from ..frame.rendering_actor import PHASES, RenderingActor, neighbour_table
+from ..frame.rendering_actor import RenderingActor, neighbour_table
 from ..scene.scene_data import SceneData
-from ..render.work import RenderSettings, TileResult, WorkUnit
 
 log = logging.getLogger(__name__)
 
-DEFAULT_TRACER = "troupe.backend.render.tracer:PathTracer"
 _ALIGN = 64
 _LIVENESS_INTERVAL = 0.2  # seconds between checks that every worker process is still alive
 _STOP_GRACE = 3.0  # seconds a worker gets to stop after SHUTDOWN before it is terminated
-
-
-@dataclass
-class RenderResult:
-    """One rendered frame and how it went."""
-
-    image: np.ndarray  # (H, W, 3) float32
-    even: np.ndarray  # half-buffer: mean over even samples
-    odd: np.ndarray  # half-buffer: mean over odd samples
-    settings: RenderSettings
-    actors: int
-    seconds: float  # wall time of render(), scene placement and loading included
-    trace_seconds: float  # wall time of the tracing phase: first RAY sent to last TILE and request in
-    actor_stats: dict[str, dict] = field(default_factory=dict)
-    duplicates: int = 0  # TILEs dropped because their unit was already in
-    reissued: int = 0  # units handed out again because their actor was lost
-    lost: list[str] = field(default_factory=list)
-    nonfinite: int = 0  # non-finite radiance values zeroed
-    albedo: np.ndarray | None = None  # (H, W, 3) float32, denoising albedo: mean of the first hits' albedo
-    normal: np.ndarray | None = None  # (H, W, 3) float32, denoising normal: mean world-space shading normal
-    placed: dict[str, int] = field(default_factory=dict)  # array group -> bytes placed for this frame
-    reused: list[str] = field(default_factory=list)  # array groups already in place from an earlier frame
-    bvh_built: list[str] = field(default_factory=list)  # actors that built their BVH anew (the others kept theirs)
-
-    @property
-    def paths(self) -> int:
-        return self.settings.width * self.settings.height * self.settings.spp
-
-    @property
-    def overhead(self) -> float:
-        """The actor runtime's share of the tracing phase: 1 − Σ trace time / (actors × its wall time)."""
-        traced = sum(s["time"]["trace"] for s in self.actor_stats.values())
-        return 1.0 - traced / (self.actors * self.trace_seconds) if self.trace_seconds > 0 else float("nan")
-
-    @property
-    def cpu_overhead(self) -> float:
-        """The same share in the actors' CPU time: 1 − Σ trace CPU / Σ CPU of the frame. Unlike `overhead` it
-        does not count waiting, so it holds on a machine that other processes share."""
-        total = sum(s["cpu"]["total"] for s in self.actor_stats.values())
-        return 1.0 - sum(s["cpu"]["trace"] for s in self.actor_stats.values()) / total if total > 0 else float("nan")
-
-    def error_estimate(self) -> float:
-        return FrameImage(self.image, self.even, self.odd).error_estimate()
-
-
-def frame_result(master: Master, frame_image, settings: RenderSettings, actors: int, started: float,
-                 **engine_stats) -> RenderResult:
-    """The RenderResult of a frame the master finished; `engine_stats` are the hosting engine's own fields."""
-    return RenderResult(frame_image.image, frame_image.even, frame_image.odd, settings, actors,
-                        time.perf_counter() - started, master.trace_seconds, dict(master.stats), master.duplicates,
-                        master.reissued, list(master.lost), master.rasterizer.nonfinite, frame_image.albedo,
-                        frame_image.normal, **engine_stats)
-
-
-class QueueChannel:
-    """A Channel into one actor's multiprocessing queue. Picklable, so it can be handed to a worker."""
-
-    def __init__(self, q: mp.Queue):
-        self.queue = q
-
-    def send_bytes(self, data: bytes) -> None:
-        self.queue.put(data)
-
-
-class PipeChannel:
-    """A worker's own pipe to the master. One writer per pipe: a worker killed in the middle of a TILE can only
-    cut its own pipe short (the master sees the end of it), never lock the others' way to the master, as a
-    shared queue's write lock would. The write blocks only while the master is busy: it never blocks itself."""
-
-    def __init__(self, connection):
-        self.connection = connection
-
-    def send_bytes(self, data: bytes) -> None:
-        self.connection.send_bytes(data)
 
 
 class SharedGroup:
@@ -219,36 +141,20 @@ class SharedSceneOpener:
                     pass  # a view is still referenced somewhere; the mapping goes with the process
 
 
-def load_object(spec: str):
-    """"package.module:attribute" -> the attribute (how a worker finds its tracer factory)."""
-    module, _, attribute = spec.partition(":")
-    return getattr(importlib.import_module(module), attribute)
-
-
-def warm_tracer(factory) -> None:
-    """Lets a tracer that compiles (see PathTracer.warm) do so as its worker starts, not in its first unit."""
-    warm = getattr(factory, "warm", None)
-    if warm is not None:
-        warm()
-
-
-def _worker_main(name: str, queues: dict[str, mp.Queue], to_master, neighbours: list[str], tracer: str,
-                 parent: int, faults: Faults | None) -> None:
+def _worker_main(name: str, readers: dict, writers: dict, neighbours: list[str], tracer: str, parent: int,
+                 faults: Faults | None) -> None:
     # Ctrl-C reaches the whole process group; the parent decides how the workers stop.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    own = queues[name]
+    channels = {peer: PipeWriter(connection) for peer, connection in writers.items()}
+    post = Post([PipeReader(connection, peer) for peer, connection in readers.items()], list(channels.values()))
     actor: RenderingActor | None = None
 
     def inbox(timeout: float) -> bytes | None:
-        try:
-            return own.get(timeout=timeout) if timeout > 0 else own.get_nowait()
-        except queue.Empty:
-            if os.getppid() != parent:  # orphaned: the parent died without shutting us down
-                actor.stop()
-            return None
+        data = post.wait(timeout)
+        if data is None and (post.ended("master") or os.getppid() != parent):
+            actor.stop()  # orphaned: the master is gone without shutting us down
+        return data
 
-    channels = {n: QueueChannel(q) for n, q in queues.items() if n != name}
-    channels["master"] = PipeChannel(to_master)
     if faults is not None:
         endpoint = faults.endpoint(name)
         channels, inbox = endpoint.wrap(channels), endpoint.inbox(inbox)
@@ -258,18 +164,57 @@ def _worker_main(name: str, queues: dict[str, mp.Queue], to_master, neighbours: 
                            open_scene=SharedSceneOpener())
     actor.peers.update(channels)
     actor.event_loop()
+    post.flush(time.monotonic() + _STOP_GRACE)  # what the last handlers sent (STATS, say) is still on its way
 
 
-def _shutdown(processes: list, queues: dict, readers: dict, shared: list) -> None:
+def peer_pairs(table: dict[str, list[str]], hops: int) -> set[tuple[str, str]]:
+    """The (sender, receiver) pairs of workers that may message each other: a STEAL goes to a neighbour and is
+    relayed neighbour to neighbour, at most `hops` times; the TRANSFER that answers it goes straight back to the
+    thief from wherever the steal ended."""
+    pairs = {(a, n) for a, neighbours in table.items() for n in neighbours if n != a}
+    for thief in table:
+        frontier, seen = {thief}, {thief}
+        for _ in range(hops):
+            frontier = {n for f in frontier for n in table[f]} - seen
+            seen |= frontier
+        pairs |= {(victim, thief) for victim in seen if victim != thief}
+    return pairs
+
+
+def _allow_open_files(needed: int) -> None:
+    """Every pipe is two descriptors in this process until its workers hold them: raise the soft limit if the
+    troupe needs more than it allows (up to the hard limit; beyond that, opening a pipe says so)."""
+    soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
+    if soft != resource.RLIM_INFINITY and soft < needed:
+        resource.setrlimit(resource.RLIMIT_NOFILE, (needed if hard == resource.RLIM_INFINITY else min(needed, hard),
+                                                    hard))
+
+
+@contextlib.contextmanager
+def _spawn_executable(python: str | None):
+    """Start workers with `python` (an embedding application's own interpreter), for this engine only."""
+    if python is None:
+        yield
+        return
+    previous = multiprocessing.spawn.get_executable()
+    multiprocessing.spawn.set_executable(python)
+    try:
+        yield
+    finally:
+        multiprocessing.spawn.set_executable(previous)
+
+
+def _shutdown(processes: list, transport: dict, shared: list) -> None:
     """Stop every worker and free every resource; safe to call twice, and from a finalizer."""
+    post: Post | None = transport.pop("post", None)
+    writers: dict[str, PipeWriter] = transport.pop("writers", {})
     stop = encode(Message(MessageType.SHUTDOWN, "master"))
     for p in processes:
-        if p.is_alive():
-            try:
-                queues[p.name].put(stop)
-            except (OSError, ValueError):
-                pass
+        if p.is_alive() and p.name in writers:
+            writers[p.name].send_bytes(stop)
     deadline = time.monotonic() + _STOP_GRACE
+    if post is not None:
+        post.flush(deadline)
     for p in processes:
         p.join(max(0.0, deadline - time.monotonic()))
     for p in processes:
@@ -279,43 +224,38 @@ def _shutdown(processes: list, queues: dict, readers: dict, shared: list) -> Non
         if p.is_alive():
             p.kill()
             p.join()
-    for q in queues.values():
-        q.close()
-        q.cancel_join_thread()  # the readers are gone; never block on unread bytes
-    for reader in readers.values():
-        reader.close()
+    if post is not None:
+        post.close()
     for s in shared:
         s.unlink()
     processes.clear()
-    queues.clear()
-    readers.clear()
     shared.clear()
 
 
-class LocalEngine:
+class LocalEngine(HostedEngine):
     """Rendering actors as processes on this machine. See the module docstring."""
 
     def __init__(self, actors: int | None = None, *, tracer: str = DEFAULT_TRACER, topology: str = "auto",
-                 hops: int = DEFAULT_HOPS, silence_floor: float = SILENCE_FLOOR, start_method: str = "spawn"):
+                 hops: int = DEFAULT_HOPS, silence_floor: float = SILENCE_FLOOR, start_method: str = "spawn",
+                 niceness: int = 0, python: str | None = None):
         """`silence_floor`: the least time a worker holding work may stay silent before it is taken as hung,
-        stopped, and its units re-issued (see Master.silent)."""
+        stopped, and its units re-issued (see Master.silent). `niceness`: run the workers at least this nice (an
+        interface beside them stays responsive while they take every core). `python`: the interpreter the
+        workers run (default: this one's), for an application that embeds Python."""
+        super().__init__()
         self.actors = actors or os.cpu_count() or 1
         if self.actors < 1:
             raise ValueError(f"--actors must be at least 1, not {self.actors}")
         self.tracer, self.topology, self.hops, self.silence_floor = tracer, topology, hops, silence_floor
+        self.niceness, self.python = niceness, python
         self._context = mp.get_context(start_method)
         self._processes: list = []
-        self._queues: dict[str, mp.Queue] = {}  # each actor's inbox
-        self._readers: dict = {}  # actor name -> the master's end of that actor's pipe
-        self._pending: collections.deque[bytes] = collections.deque()  # read from the pipes, not yet handled
+        self._transport: dict = {}  # "post": the master's pipes; "writers": actor name -> the pipe to it
         self._shared: list[SharedGroup] = []  # the blocks of the scene last placed
-        self._renders = 0
-        self._next_unit = 0
         self._master: Master | None = None
         self._faults: Faults | None = None  # what TROUPE_FAULTS asked for when the workers started
         self._previous_sigterm = None
-        self._finalizer = weakref.finalize(self, _shutdown, self._processes, self._queues, self._readers,
-                                           self._shared)
+        self._finalizer = weakref.finalize(self, _shutdown, self._processes, self._transport, self._shared)
 
     # --- session ---
     def __enter__(self) -> LocalEngine:
@@ -332,9 +272,16 @@ class LocalEngine:
 
     def close(self) -> None:
         """Stop the workers and unlink the shared memory. The engine may be used again (it restarts)."""
-        _shutdown(self._processes, self._queues, self._readers, self._shared)
-        self._pending.clear()
+        _shutdown(self._processes, self._transport, self._shared)
         self._master = None
+
+    def cancel(self) -> None:
+        """Stop the render in progress, from any thread, at once: the workers are terminated too, since a polite
+        SHUTDOWN would wait in their mail behind the frame's RAY backlog, and they hold nothing worth saving."""
+        super().cancel()
+        for p in list(self._processes):
+            with contextlib.suppress(ProcessLookupError, ValueError, AttributeError):
+                p.terminate()
 
     @property
     def pids(self) -> list[int]:
@@ -355,22 +302,42 @@ class LocalEngine:
         if faults is not None:
             faults.announce()
         names = self.names()
-        self._queues.update({n: self._context.Queue() for n in names})
         table = neighbour_table(names, self.topology)
+        pairs = peer_pairs(table, self.hops)
+        _allow_open_files(4 * (len(pairs) + 2 * len(names)) + 256)
+        opened: list = []  # every connection made here, closed here once its worker holds its copy
+
+        def pipe():
+            reader, writer = self._context.Pipe(duplex=False)
+            opened.extend((reader, writer))
+            return reader, writer
+
         try:
+            to_actor = {n: pipe() for n in names}
+            to_master = {n: pipe() for n in names}
+            between = {pair: pipe() for pair in sorted(pairs)}
             for name in names:
-                self._readers[name], writer = self._context.Pipe(duplex=False)
+                readers = {"master": to_actor[name][0], **{a: ends[0] for (a, b), ends in between.items() if b == name}}
+                writers = {"master": to_master[name][1], **{b: ends[1] for (a, b), ends in between.items() if a == name}}
                 p = self._context.Process(target=_worker_main, name=name, daemon=True,
-                                          args=(name, self._queues, writer, table[name], self.tracer, os.getpid(),
-                                                faults))
-                p.start()
-                writer.close()  # the worker holds the only write end: its death ends the pipe
+                                          args=(name, readers, writers, table[name], self.tracer, os.getpid(), faults))
+                with _spawn_executable(self.python):
+                    p.start()
                 self._processes.append(p)
+                self._lower_priority(p.pid)
+            master_writers = {n: PipeWriter(to_actor[n][1]) for n in names}
+            master_readers = [PipeReader(to_master[n][0], n) for n in names]
+            kept = {id(w.connection) for w in master_writers.values()} | {id(r.connection) for r in master_readers}
+            for connection in opened:
+                if id(connection) not in kept:
+                    connection.close()  # the workers' ends: a worker's death now ends its pipes
+            self._transport.update(post=Post(master_readers, list(master_writers.values())), writers=master_writers)
         except BaseException:
+            for connection in opened:
+                connection.close()
             self.close()
             raise
-        master_channels = {n: QueueChannel(self._queues[n]) for n in names}
-        inbox = self._master_inbox
+        master_channels, inbox = dict(master_writers), self._master_inbox
         if faults is not None:
             endpoint = faults.endpoint("master")
             master_channels, inbox = endpoint.wrap(master_channels), endpoint.inbox(inbox)
@@ -381,56 +348,20 @@ class LocalEngine:
 
     def send_raw(self, actor: str, data: bytes) -> None:
         """Put raw bytes into an actor's inbox (for tests of a worker's robustness)."""
-        self._queues[actor].put(data)
+        self._transport["writers"][actor].send_bytes(data)
+
+    def _lower_priority(self, pid: int) -> None:
+        with contextlib.suppress(ProcessLookupError, PermissionError):
+            if self.niceness > os.getpriority(os.PRIO_PROCESS, pid):
+                os.setpriority(os.PRIO_PROCESS, pid, self.niceness)
 
     # --- rendering ---
-    def render(self, scene: SceneData, settings: RenderSettings, *, steal: bool = True, frame: int = 0,
-               on_tile: Callable[[TileResult, Rasterizer], None] | None = None, tile: int = TILE_SIZE,
-               samples_per_unit: int = SAMPLES_PER_UNIT, units: list[WorkUnit] | None = None) -> RenderResult:
-        """Render one frame and return it. `on_tile(tile, rasterizer)` runs in this process for each new tile
-        (`rasterizer.preview()` is the image so far). Raises RenderFailed when an actor cannot load the scene or
-        trace a unit, or every actor is lost, and RenderCancelled after `cancel()`; the workers are then stopped (the
-        next render restarts them). Any other exception or interruption during the render also stops them.
-        `units`: this frame's work units instead of `plan_frame`'s (an adaptive sampling round; they are
-        renumbered, and the result's `image` is then only meaningful through `on_tile`'s tiles)."""
-        t0 = time.perf_counter()
-        try:
-            if any(p.exitcode is not None for p in self._processes):
-                self.close()  # a worker was lost earlier: start a whole troupe again, with its neighbours
-            self.start()
-            digest, handle, groups, placed = self._place(scene)
-            units = frame_units(settings, frame, self._next_unit, tile, samples_per_unit, units)
-            self._next_unit += len(units)
-            self._renders += 1
-            live = [p.name for p in self._processes]
-            master = self._master
-            master.start(render_id=self._renders, frame=frame, actors=live, settings=settings,
-                         scene_hash=digest, scene=handle, units=units, steal=steal, hops=self.hops,
-                         on_tile=on_tile, groups=groups)
-            master.event_loop()
-            if master.failure is not None:
-                if master.callback_error is not None:
-                    raise master.callback_error
-                raise RenderFailed(f"frame {frame} failed: {master.failure}")
-            if master.phase != "done":
-                raise RenderCancelled(f"frame {frame} was cancelled")
-            frame_image = master.image()
-        except BaseException:
-            self.close()
-            raise
-        return frame_result(master, frame_image, settings, len(live), t0, placed=placed,
-                            reused=sorted(set(groups) - set(placed)), bvh_built=master.bvh_built)
+    def _troupe_broken(self) -> bool:
+        return any(p.exitcode is not None for p in self._processes)
 
-    def cancel(self) -> None:
-        """Stop the render in progress, from any thread: `render` raises RenderCancelled within the master's idle
-        timeout (50 ms) and stops the workers."""
-        if self._master is not None:
-            self._master.stop()
-
-    def _place(self, scene: SceneData) -> tuple[str, dict, dict[str, str], dict[str, int]]:
+    def _place(self, scene: SceneData) -> Placement:
         """Place the groups of the scene's arrays that are not in shared memory yet, and unlink those that it no
-        longer uses. Returns the scene's digest, its SCENE handle, its group digests, and the bytes placed by
-        group."""
+        longer uses."""
         arrays, meta = scene.to_arrays()
         digests = group_digests(arrays)
         held = {block.digest: block for block in self._shared}
@@ -448,44 +379,37 @@ class LocalEngine:
             old.unlink()
             self._shared.remove(old)
         handle = {"groups": {g: b.handle() for g, b in blocks.items()}, "meta": meta}
-        return scene_digest(arrays, meta, digests), handle, digests, placed
+        return Placement(scene_digest(arrays, meta, digests), handle, digests, placed)
 
     def _master_inbox(self, timeout: float) -> bytes | None:
         now = time.monotonic()
         if now >= self._next_check:
             self._next_check = now + _LIVENESS_INTERVAL
-            self._master.tick()
-            hung = self._master.silent(self.silence_floor)
-            for p in self._processes:
-                if p.name in hung and p.exitcode is None:
-                    log.warning("%s has been silent too long while the frame waits on it; stopping it", p.name)
-                    self._silenced.add(p.name)
-                    p.kill()
-                    p.join(1.0)
-            for p in self._processes:
-                if p.name not in self._reported_dead and p.exitcode is not None:
-                    self._reported_dead.add(p.name)
-                    why = f"process {p.pid} exited with code {p.exitcode}"
-                    if p.name in self._silenced:
-                        why = (f"silent for longer than max({self.silence_floor:g} s, {SILENCE_FACTOR:g} × the "
-                               f"slowest unit) while the frame waited on it; process {p.pid} stopped")
-                    elif p.exitcode == KILLED_EXIT_CODE and self._faults is not None and self._faults.rate("kill"):
-                        why += " (killed by fault injection, TROUPE_FAULTS)"
-                    return encode(Message(MessageType.ERROR, "host", {"actor": p.name, "lost": True, "error": why}))
-        if not self._pending:
-            for reader in mp_connection.wait(list(self._readers.values()), timeout):
-                try:
-                    self._pending.append(reader.recv_bytes())
-                except (EOFError, OSError):  # the worker is gone; the liveness check reports it
-                    del self._readers[next(n for n, r in self._readers.items() if r is reader)]
-                    reader.close()
-        return self._pending.popleft() if self._pending else None
+            self._watch_workers()
+        return self._transport["post"].wait(timeout)
+
+    def _watch_workers(self) -> None:
+        """Tell the master what became of the workers: stop the one it finds silent, report each that exited."""
+        master = self._master
+        master.tick()
+        hung = master.silent(self.silence_floor)
+        for p in self._processes:
+            if p.name in hung and p.exitcode is None:
+                log.warning("%s has been silent too long while the frame waits on it; stopping it", p.name)
+                self._silenced.add(p.name)
+                p.kill()
+                p.join(1.0)
+        for p in self._processes:
+            if p.name not in self._reported_dead and p.exitcode is not None:
+                self._reported_dead.add(p.name)
+                why = f"process {p.pid} exited with code {p.exitcode}"
+                if p.name in self._silenced:
+                    why = (f"silent for longer than max({self.silence_floor:g} s, {SILENCE_FACTOR:g} × the "
+                           f"slowest unit) while the frame waited on it; process {p.pid} stopped")
+                elif p.exitcode == KILLED_EXIT_CODE and self._faults is not None and self._faults.rate("kill"):
+                    why += " (killed by fault injection, TROUPE_FAULTS)"
+                master.lose(p.name, why)
 
 
 def _raise_system_exit(signum, frame) -> None:
     raise SystemExit(128 + signum)
-
-
-def phase_totals(stats: dict[str, dict]) -> dict[str, float]:
-    """Seconds by phase summed over actors."""
-    return {phase: sum(s["time"].get(phase, 0.0) for s in stats.values()) for phase in PHASES}

@@ -38,7 +38,6 @@ import re
 import time
 from collections import deque
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 import ray
@@ -46,16 +45,13 @@ from ray.exceptions import RayError
 
 from troupe.protocol import Message, MessageType, encode
 
+from .engine import DEFAULT_TRACER, HostedEngine, Placement
 from .faults import Faults
-from .local import DEFAULT_TRACER, RenderResult, frame_result
-from ..frame.master import (DEFAULT_HOPS, SAMPLES_PER_UNIT, SILENCE_FACTOR, SILENCE_FLOOR, TILE_SIZE, Master,
-                            RenderFailed, frame_units)
+from ..frame.master import DEFAULT_HOPS, SILENCE_FACTOR, SILENCE_FLOOR, Master
 from ..frame.payloads import scene_digest
-from ..frame.rasterizer import Rasterizer
 from .ray_hosting import ActorHost, RayChannel, host_versions
 from ..frame.rendering_actor import neighbour_table
 from ..scene.scene_data import SceneData
-from ..render.work import RenderSettings, TileResult, WorkUnit
 
 log = logging.getLogger(__name__)
 
@@ -170,7 +166,7 @@ class _BatchedChannel:
         self.batch = []
 
 
-class RayEngine:
+class RayEngine(HostedEngine):
     """Rendering actors on a Ray cluster. See the module docstring.
 
     `address`: None joins the cluster this process is already connected to, or the one `ray.init()` finds
@@ -191,6 +187,7 @@ class RayEngine:
                  silence_floor: float = SILENCE_FLOOR):
         """`strict_versions`: refuse hosts whose numpy, numba, Embree or CPU instruction set differ from this
         master's, instead of warning (see check_versions)."""
+        super().__init__()
         if actors is not None and actors < 1:
             raise ValueError(f"actors must be at least 1, not {actors}")
         if heartbeat_timeout <= 0:
@@ -200,6 +197,9 @@ class RayEngine:
         self.heartbeat_timeout, self.stall_timeout = heartbeat_timeout, stall_timeout
         self.silence_floor = silence_floor
         self._poll_wait = heartbeat_timeout / HEARTBEATS_PER_TIMEOUT
+        # Between two messages the master waits in `_gather` for the actors' polls, which answer at least every
+        # poll wait: waking up more often would find nothing new.
+        self.idle_timeout = self._poll_wait
         self.runtime_env, self.start_timeout = runtime_env, start_timeout
         self.strict_versions = strict_versions
         self._owns_ray = False
@@ -211,22 +211,12 @@ class RayEngine:
         self._scene_digest: str | None = None
         self._held: set[str] = set()  # actors that hold the current scene's reference
         self._pending: deque[bytes] = deque()  # collected from the actors, not yet handed to the master
-        self._reports: deque[bytes] = deque()  # the engine's own ERRORs to the master: actors it lost
         self._polls: dict[str, _Poll] = {}
         self._unsent: list[_BatchedChannel] = []
         self._reported: set[str] = set()
         self._faults: Faults | None = None  # what TROUPE_FAULTS asked for when the actors started
-        self._renders = 0
-        self._next_unit = 0
-        self._slowest_unit = 0.0
 
     # --- session ---
-    def __enter__(self) -> RayEngine:
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
-
     def close(self) -> None:
         """Stop every actor and the post, let go of the scene, and disconnect if this engine connected. The
         engine may be used again (it reconnects)."""
@@ -315,48 +305,10 @@ class RayEngine:
         self._held = set()
 
     # --- rendering ---
-    def render(self, scene: SceneData, settings: RenderSettings, *, steal: bool = True, frame: int = 0,
-               on_tile: Callable[[TileResult, Rasterizer], None] | None = None, tile: int = TILE_SIZE,
-               samples_per_unit: int = SAMPLES_PER_UNIT, units: list[WorkUnit] | None = None) -> RenderResult:
-        """Render one frame and return it, as `LocalEngine.render` does (`units` too). Raises RenderFailed when an
-        actor cannot load the scene or trace a unit, or every actor is lost; VersionMismatch or RayEngineError when
-        the cluster cannot host the render. Any exception or interruption stops the actors (the next render restarts
-        them)."""
-        t0 = time.perf_counter()
-        try:
-            if self._reported or self._any_loop_ended():
-                self._stop_actors()  # an actor was lost earlier: start a whole troupe again, with its neighbours
-            self.start()
-            scene_handle = self._place(scene)
-            units = frame_units(settings, frame, self._next_unit, tile, samples_per_unit, units)
-            self._next_unit += len(units)
-            self._renders += 1
-            self._slowest_unit = 0.0
-            master = self._master
-            live = list(self._hosts)
+    def _troupe_broken(self) -> bool:
+        return bool(self._reported) or self._any_loop_ended()
 
-            def observe(tile_result: TileResult, rasterizer: Rasterizer) -> None:
-                self._slowest_unit = max(self._slowest_unit, tile_result.seconds)
-                if on_tile is not None:
-                    on_tile(tile_result, rasterizer)
-
-            master.start(render_id=self._renders, frame=frame, actors=live, settings=settings,
-                         scene_hash=self._scene_digest, scene=scene_handle, units=units, steal=steal,
-                         hops=self.hops, on_tile=observe)
-            # Between two messages the master waits in `_gather` for the actors' polls, which answer at least every
-            # poll wait: waking up more often would find nothing new.
-            master.event_loop(idle_timeout=self._poll_wait)
-            if master.failure is not None:
-                if master.callback_error is not None:
-                    raise master.callback_error
-                raise RenderFailed(f"frame {frame} failed: {master.failure}")
-            frame_image = master.image()
-        except BaseException:
-            self.close()
-            raise
-        return frame_result(master, frame_image, settings, len(live), t0)
-
-    def _place(self, scene: SceneData) -> dict:
+    def _place(self, scene: SceneData) -> Placement:
         """Put the scene's arrays into the object store once per content hash and give each actor its reference;
         returns the SCENE payload's "scene". The arrays travel in our own wire format (a SCENE message held in a
         byte array), so nothing of the scene crosses a host as a pickle; the object store still maps the bytes
@@ -371,7 +323,7 @@ class RayEngine:
             if name not in self._held:
                 host.hold_scene.remote(digest, [self._scene_ref])
                 self._held.add(name)
-        return {"object": digest, "meta": meta}
+        return Placement(digest, {"object": digest, "meta": meta})
 
     # --- the master's inbox: the actors' polls, and their health ---
     def _master_inbox(self, timeout: float) -> bytes | None:
@@ -380,12 +332,9 @@ class RayEngine:
         while self._unsent:
             self._unsent.pop().flush()
         # The master's handlers are short, so it only fetches mail once its mailbox is empty (timeout > 0).
-        if not self._reports and not self._pending and timeout > 0:
+        if not self._pending and timeout > 0:
             self._gather(timeout)
-        for waiting in (self._reports, self._pending):
-            if waiting:
-                return waiting.popleft()
-        return None
+        return self._pending.popleft() if self._pending else None
 
     def _gather(self, timeout: float) -> None:
         """Wait up to `timeout` seconds for any actor's poll to answer or its event loop to end; take in the
@@ -412,7 +361,7 @@ class RayEngine:
                                       + (f" (TROUPE_FAULTS has kill:{kill:g}: fault injection may have killed it)"
                                          if kill else ""))
         now = time.monotonic()
-        limit = self.stall_timeout or max(STALL_FLOOR, STALL_FACTOR * self._slowest_unit)
+        limit = self.stall_timeout or max(STALL_FLOOR, STALL_FACTOR * self._master.slowest_unit)
         for ref in ready:
             name = polls.get(ref)
             if name is None:
@@ -448,8 +397,7 @@ class RayEngine:
             ray.kill(self._hosts[name], no_restart=True)
         except RayError:
             pass  # already gone
-        self._reports.append(encode(Message(MessageType.ERROR, "host", {"actor": name, "lost": True,
-                                                                        "error": why})))
+        self._master.lose(name, why)
 
     # --- actors ---
     def _wait_for_actors(self, names: list[str]) -> dict[str, dict]:
@@ -482,15 +430,14 @@ class RayEngine:
             for name, host in self._hosts.items():
                 if name in self._runs and name not in self._reported:
                     RayChannel(host).send_bytes(stop)
-            if self._runs:
+            if self._runs and not self._cancel.is_set():  # a cancelled frame's actors hold nothing worth waiting for
                 ray.wait(list(self._runs.values()), num_returns=len(self._runs), timeout=_STOP_GRACE)
             for host in self._hosts.values():
                 try:
                     ray.kill(host, no_restart=True)
                 except RayError:
                     pass  # already gone
-        for bookkeeping in (self._hosts, self._runs, self._where, self._polls, self._unsent, self._pending,
-                            self._reports):
+        for bookkeeping in (self._hosts, self._runs, self._where, self._polls, self._unsent, self._pending):
             bookkeeping.clear()
         self._reported, self._held = set(), set()
         self._master = None

@@ -39,7 +39,7 @@ import ray
 from troupe.protocol import PROTOCOL_VERSION, decode
 
 from .faults import Faults
-from .local import load_object, warm_tracer
+from .engine import load_object, warm_tracer
 from ..frame.rendering_actor import RenderingActor
 from ..scene.scene_data import SceneData
 

@@ -24,15 +24,17 @@ import time
 from dataclasses import dataclass, field
 from typing import Callable
 
-from troupe.protocol import Message, MessageType, encode
+from troupe.protocol import MessageType
 
-from ..frame.master import DEFAULT_HOPS, SAMPLES_PER_UNIT, TILE_SIZE, Master, RenderFailed, frame_units
+from ..frame.master import (DEFAULT_HOPS, SAMPLES_PER_UNIT, TILE_SIZE, Master, RenderCancelled, RenderFailed,
+                            RoundPlanner, frame_units)
 from ..frame.payloads import scene_digest
 from ..frame.rasterizer import Rasterizer
 from ..frame.rendering_actor import RenderingActor, neighbour_table
 from ..render.work import RenderSettings, TileResult, WorkUnit
 from ..scene.scene_data import SceneData
-from .local import RenderResult, load_object
+from .engine import load_object
+from ..frame.result import RenderResult
 from .simulated_costs import Calibration
 from .simulated_events import LAN, EventQueue, Host, Links, Network, NetworkChannel
 from .simulated_tracer import TileKey, VirtualTracer
@@ -133,6 +135,7 @@ class SimulatedEngine:
         self._tracers: dict[str, VirtualTracer] = {}
         self._next_unit = 0
         self._renders = 0
+        self._cancelled = False
 
     def __enter__(self) -> SimulatedEngine:
         return self
@@ -144,8 +147,16 @@ class SimulatedEngine:
         """Drop the troupe of the last render (nothing runs outside a render)."""
         self._events, self._hosts, self._tracers = None, {}, {}
 
+    def start(self) -> None:
+        """Nothing to start ahead: each render builds a fresh troupe on its virtual clock."""
+
     def names(self) -> list[str]:
         return [f"actor-{i}" for i in range(self.actors)]
+
+    def cancel(self) -> None:
+        """Stop the render in progress (from an `on_tile` callback or another thread): it raises RenderCancelled
+        before the next simulated event."""
+        self._cancelled = True
 
     def kill(self, actor: str) -> None:
         """Lose `actor` now, during a render: it stops and drops its mail; the master hears of it
@@ -154,19 +165,28 @@ class SimulatedEngine:
         if not host.alive:
             return
         host.kill()
-        report = encode(Message(M.ERROR, "host", {"actor": actor, "lost": True, "error": "killed in simulation"}))
-        master = self._hosts["master"]
-        self._events.at(max(master.t, self._events.now) + self.loss_detection, lambda: master.deliver(report))
+        master_host = self._hosts["master"]
+
+        def detected() -> None:  # as a real engine's liveness check, between two of the master's messages
+            master_host.t = max(master_host.t, self._events.now)
+            self._events.running = master_host
+            master_host.actor.lose(actor, "killed in simulation")
+
+        self._events.at(max(master_host.t, self._events.now) + self.loss_detection, detected)
 
     # --- rendering ---
     def render(self, scene: SceneData, settings: RenderSettings, *, steal: bool = True, frame: int = 0,
                on_tile: Callable[[TileResult, Rasterizer], None] | None = None, tile: int = TILE_SIZE,
-               samples_per_unit: int = SAMPLES_PER_UNIT, units: list[WorkUnit] | None = None) -> SimulatedResult:
-        """Render one frame in virtual time, as `LocalEngine.render` does (`units` too). Raises RenderFailed when
+               samples_per_unit: int = SAMPLES_PER_UNIT, units: list[WorkUnit] | None = None,
+               planner: RoundPlanner | None = None) -> SimulatedResult:
+        """Render one frame in virtual time, as `LocalEngine.render` does (`units` and `planner` too). Raises RenderFailed when
         the master fails the frame or the simulation runs out of events before the frame is done."""
         wall = time.perf_counter()
+        self._cancelled = False
         arrays, meta = scene.to_arrays()
         digest = scene_digest(arrays, meta)
+        if planner is not None:
+            units = planner.first_round()
         units = frame_units(settings, frame, self._next_unit, tile, samples_per_unit, units)
         self._next_unit += len(units)
         self._renders += 1
@@ -176,9 +196,11 @@ class SimulatedEngine:
         events.running = self._hosts["master"]
         master.start(render_id=self._renders, frame=frame, actors=self.names(), settings=settings,
                      scene_hash=digest, scene={"digest": digest}, units=units, steal=steal, hops=self.hops,
-                     on_tile=on_tile, spread=self.spread)
+                     on_tile=on_tile, spread=self.spread, planner=planner)
         ticking = None
         while master.phase not in ("done", "failed"):
+            if self._cancelled:
+                raise RenderCancelled(f"frame {frame} was cancelled")
             if not events.run_next():
                 raise RenderFailed(f"frame {frame}: the simulation ran out of events in phase {master.phase}")
             if master.idle_since is not None and master.idle_since != ticking:
@@ -188,7 +210,10 @@ class SimulatedEngine:
             if master.callback_error is not None:
                 raise master.callback_error
             raise RenderFailed(f"frame {frame} failed: {master.failure}")
-        return self._result(master, settings, time.perf_counter() - wall)
+        self._next_unit = max(self._next_unit, master.next_unit_id)
+        result = self._result(master, settings, time.perf_counter() - wall)
+        result.adaptive = planner.result(master.rasterizer) if planner is not None else None
+        return result
 
     def _tick_after_grace(self, master: Master) -> None:
         """Every actor has asked to terminate with units missing: tick the master, as the other engines do between

@@ -20,7 +20,6 @@ import struct
 import time
 from collections import defaultdict, deque
 from dataclasses import dataclass
-from multiprocessing import connection as mp_connection
 
 import numpy as np
 
@@ -31,6 +30,7 @@ from ..frame.payloads import tile_to_wire
 from ..frame.rendering_actor import RenderingActor, neighbour_table
 from ..render.work import RenderSettings, TileResult, WorkUnit
 from ..scene.scene_data import SceneData
+from .pipes import PipeReader, PipeWriter, Post
 from .simulated_costs import LinearCost, MessageCosts, SetupCosts
 from .simulated_tracer import ZeroTileTracer, tile_key
 
@@ -204,55 +204,61 @@ class Transport:
 TRANSPORT_SIZES = (64, 24_730)  # a RAY, a 32² TILE
 
 
-def _transport_peer(inbox, to_master, count: int) -> None:
-    """The actor's end of `measure_local_transport`: take `count` messages of each size from the queue, send as
-    many back through the pipe, and report the CPU of each."""
+def _transport_peer(from_master, to_master, count: int) -> None:
+    """The actor's end of `measure_local_transport`: take `count` messages of each size from its pipe, send as many
+    back, and report the CPU of each."""
+    writer = PipeWriter(to_master)
+    post = Post([PipeReader(from_master, "master")], [writer])
     for size in TRANSPORT_SIZES:
         c0 = time.process_time()
         for _ in range(count):
-            inbox.get()
+            post.wait(60.0)
         c1 = time.process_time()
-        to_master.send_bytes(struct.pack("<d", (c1 - c0) / count))
+        writer.send_bytes(struct.pack("<d", (c1 - c0) / count))
         data = bytes(size)
         c0 = time.process_time()
         for _ in range(count):
-            to_master.send_bytes(data)
-        to_master.send_bytes(struct.pack("<d", (time.process_time() - c0) / count))
+            writer.send_bytes(data)
+        cpu = (time.process_time() - c0) / count
+        post.flush(time.monotonic() + 60.0)
+        writer.send_bytes(struct.pack("<d", cpu))
+    post.flush(time.monotonic() + 60.0)
 
 
 def measure_local_transport(count: int = 1000) -> Transport:
-    """The local engine's transport, as it uses it: the master puts wire bytes into an actor's multiprocessing
-    queue and waits on the actors' pipes for theirs; the actor takes from its queue and writes to its pipe. CPU
-    seconds per message at each end (the master's includes its queue's feeder thread), for a RAY's size and a
-    TILE's."""
+    """The local engine's transport, as it uses it (`pipes.py`): the master writes wire bytes into an actor's pipe
+    and waits on the actors' pipes for theirs, and the actor likewise. CPU seconds per message at each end, for a
+    RAY's size and a TILE's."""
     context = mp.get_context("spawn")
-    inbox = context.Queue()
-    reader, writer = context.Pipe(duplex=False)
-    peer = context.Process(target=_transport_peer, args=(inbox, writer, count), daemon=True)
+    peer_reader, master_writer = context.Pipe(duplex=False)
+    master_reader, peer_writer = context.Pipe(duplex=False)
+    peer = context.Process(target=_transport_peer, args=(peer_reader, peer_writer, count), daemon=True)
     peer.start()
-    writer.close()
+    peer_reader.close()
+    peer_writer.close()
+    writer = PipeWriter(master_writer)
+    post = Post([PipeReader(master_reader, "actor")], [writer])
     sends, receives, actor_sends, actor_receives = [], [], [], []
     try:
         for size in TRANSPORT_SIZES:
             data = bytes(size)
             c0 = time.process_time()
             for _ in range(count):
-                inbox.put(data)
-            actor_receive = struct.unpack("<d", reader.recv_bytes())[0]  # once the peer has them all
+                writer.send_bytes(data)
+            post.flush(time.monotonic() + 60.0)
             sends.append((size, (time.process_time() - c0) / count))
+            actor_receive = struct.unpack("<d", post.wait(60.0))[0]  # once the peer has them all
             c0 = time.process_time()
             for _ in range(count):
-                mp_connection.wait([reader])
-                reader.recv_bytes()
+                post.wait(60.0)
             receives.append((size, (time.process_time() - c0) / count))
             actor_receives.append((size, actor_receive))
-            actor_sends.append((size, struct.unpack("<d", reader.recv_bytes())[0]))
+            actor_sends.append((size, struct.unpack("<d", post.wait(60.0))[0]))
         peer.join(10)
     finally:
         if peer.is_alive():
             peer.kill()
-        reader.close()
-        inbox.close()
+        post.close()
     return Transport(*(fit_linear(s) for s in (sends, receives, actor_sends, actor_receives)))
 
 

@@ -1,11 +1,12 @@
 """Adaptive sampling: the master renders in sampling rounds and stops sampling the tiles that have enough samples.
 
-    result = render_adaptive(engine_rounds(engine, scene, settings), settings, noise_threshold=0.03, min_spp=16)
+    result = render_adaptive(engine, scene, settings, noise_threshold=0.03, min_spp=16).adaptive
     result.image, result.samples  # (H, W, 3) float32; (H, W) samples each pixel received
 
 `noise_threshold` t is the relative RMS error the whole image should reach (so its relative MSE is about t²);
-`settings.spp` caps the samples of any pixel. Round 0 gives every tile `min_spp` samples. Each round is a frame of
-its own, with the frame protocol's barrier: the next round is planned only when every TILE of this one is in. Then
+`settings.spp` caps the samples of any pixel. Round 0 gives every tile `min_spp` samples. The rounds run in one
+frame session: the next round is planned only when every TILE of this one is in the frame's rasterizer (the one
+accumulator of the frame), and the master then reopens the barrier with the new round's units. Then
 each tile's error is estimated from its two half-buffers (`relative_error`) and the master sets how many samples
 each tile should end with; a tile that has them (its error is below its tolerance) receives no more work, every
 other tile gets its next sample range, at most doubling its samples per round.
@@ -47,15 +48,14 @@ uniform render's.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
-from typing import Callable, Iterable
+from dataclasses import dataclass, field, replace
+from typing import Callable
 
 import numpy as np
 
 from .master import SAMPLES_PER_UNIT, TILE_SIZE
+from .rasterizer import Rasterizer
 from ..render.work import RenderSettings, TileResult, WorkUnit
-
-RoundRunner = Callable[[list[WorkUnit]], Iterable[TileResult]]
 
 
 def relative_error(even_sum: np.ndarray, odd_sum: np.ndarray, samples: int, floor: float) -> float:
@@ -92,10 +92,13 @@ class AdaptiveResult:
 
 
 class AdaptiveSampler:
-    """The bookkeeping of an adaptive render: which tiles sample next and how far, and the ordered sums.
+    """The planner of an adaptive render: which tiles sample next and how far, decided from the frame's
+    rasterizer (which holds the ordered sums; the planner sums nothing itself).
 
-    `next_round()` gives the units of the next round (empty when every tile has stopped), `add(tiles)` takes
-    all the TILEs of that round, `result()` the image."""
+    `first_round()` gives round 0's units; `next_round(rasterizer)`, once every unit issued so far is in the
+    rasterizer, those of the next round (none when every tile has stopped): the master calls it within one frame
+    session (`Master.start(planner=...)`), `trace_adaptive` between rounds traced here. `result(rasterizer)` is the
+    image and how the samples were spent."""
 
     def __init__(self, settings: RenderSettings, noise_threshold: float, min_spp: int = SAMPLES_PER_UNIT, *,
                  frame: int = 0, tile: int = TILE_SIZE, samples_per_unit: int = SAMPLES_PER_UNIT):
@@ -111,78 +114,61 @@ class AdaptiveSampler:
         w, h = settings.width, settings.height
         self.tiles = [(x0, y0, min(x0 + tile, w), min(y0 + tile, h)) for y0 in range(0, h, tile)
                       for x0 in range(0, w, tile)]
-        self._sums = np.zeros((2, h, w, 3), np.float64)  # even, odd
-        self._features = np.zeros((2, h, w, 3), np.float64) if settings.features else None  # albedo, normal
-        self._samples = {rect: 0 for rect in self.tiles}  # samples added so far
-        self._rays = {rect: 0 for rect in self.tiles}  # rays traced for them
-        self._target = {rect: self.min_spp for rect in self.tiles}  # samples it will have after this round
+        self._planned = dict.fromkeys(self.tiles, 0)  # samples issued so far
+        self._target = dict.fromkeys(self.tiles, self.min_spp)  # samples it will have after this round
         self.errors: dict[tuple[int, int], float] = {}
         self.floor: float | None = None
         self.rounds: list[int] = []
-        self._issued: dict[tuple[int, int, int], WorkUnit] = {}
-        self._next_id = 0
 
-    def next_round(self) -> list[WorkUnit]:
-        """The next round's units, tile by tile, each tile's new samples in ranges on the unit grid."""
-        if self._issued:
-            raise RuntimeError("the previous round's tiles are not all in")
+    def first_round(self) -> list[WorkUnit]:
+        """Round 0: every tile's first `min_spp` samples."""
+        if self.rounds:
+            raise RuntimeError("round 0 was planned already")
+        return self._issue()
+
+    def next_round(self, rasterizer: Rasterizer) -> list[WorkUnit]:
+        """The next round's units, planned from every tile's sums in `rasterizer` (which must hold every unit
+        issued so far); empty when the render is done."""
+        if not rasterizer.complete:
+            raise ValueError(f"{len(rasterizer.missing())} of the frame's units are missing: a round is planned "
+                             "only from a whole one")
+        samples = {rect: rasterizer.tile_sums(rect)[2] for rect in self.tiles}
+        if samples != self._planned:
+            raise ValueError("the rasterizer does not hold the rounds this sampler planned")
+        self._plan(rasterizer)
+        return self._issue()
+
+    def _issue(self) -> list[WorkUnit]:
         units = []
         for rect in self.tiles:
             x0, y0, x1, y1 = rect
-            s = self._samples[rect]
+            s = self._planned[rect]
             while s < self._target[rect]:
                 end = min(_round_up(s + 1, self.step), self._target[rect])
-                units.append(WorkUnit(self._next_id, self.frame, x0, y0, x1, y1, s, end))
-                self._next_id += 1
+                units.append(WorkUnit(len(units), self.frame, x0, y0, x1, y1, s, end))
                 s = end
-        self._issued = {(u.x0, u.y0, u.s0): u for u in units}
+            self._planned[rect] = s
         if units:
             self.rounds.append(len(units))
         return units
 
-    def add(self, tiles: Iterable[TileResult]) -> None:
-        """All the TILEs of the round just issued, in any order; then plans which tiles go on."""
-        arrived = {}
-        for tile in tiles:
-            u = tile.unit
-            key = (u.x0, u.y0, u.s0)
-            expected = self._issued.get(key)
-            if expected is None or (u.x1, u.y1, u.s1) != (expected.x1, expected.y1, expected.s1):
-                raise ValueError(f"a TILE for a unit this round did not issue: {u}")
-            arrived[key] = tile
-        if len(arrived) != len(self._issued):
-            raise ValueError(f"{len(self._issued) - len(arrived)} of the round's {len(self._issued)} units are "
-                             "missing")
-        for key in sorted(arrived, key=lambda k: (k[1], k[0], k[2])):  # ascending samples within each tile
-            tile = arrived[key]
-            u = tile.unit
-            self._sums[0, u.y0:u.y1, u.x0:u.x1] += _finite(tile.even)
-            self._sums[1, u.y0:u.y1, u.x0:u.x1] += _finite(tile.odd)
-            if self._features is not None:  # a tile without them counts as zero, as in the Rasterizer
-                for sums, values in zip(self._features, (tile.albedo, tile.normal)):
-                    if values is not None:
-                        sums[u.y0:u.y1, u.x0:u.x1] += _finite(values)
-            self._samples[(u.x0, u.y0, u.x1, u.y1)] = u.s1
-            self._rays[(u.x0, u.y0, u.x1, u.y1)] += tile.rays
-        self._issued = {}
-        self._plan()
-
-    def _plan(self) -> None:
+    def _plan(self, rasterizer: Rasterizer) -> None:
+        sums = {rect: rasterizer.tile_sums(rect) for rect in self.tiles}
         if self.floor is None:  # after round 0, every pixel has min_spp samples
-            self.floor = float((self._sums[0] + self._sums[1]).mean() / self.min_spp)
+            total = sum(float(even.sum() + odd.sum()) for even, odd, _, _ in sums.values())
+            pixels = self.settings.width * self.settings.height * 3
+            self.floor = total / pixels / self.min_spp
         floor = max(self.floor, np.finfo(np.float64).tiny)
         sigma, cost = {}, {}
-        for rect in self.tiles:
+        for rect, (even, odd, n, rays) in sums.items():
             x0, y0, x1, y1 = rect
-            n = self._samples[rect]
             if n >= 2:
-                error = relative_error(self._sums[0, y0:y1, x0:x1], self._sums[1, y0:y1, x0:x1], n, floor)
-                self.errors[(x0, y0)] = error
+                self.errors[(x0, y0)] = relative_error(even, odd, n, floor)
             sigma[rect] = self.errors.get((x0, y0), 0.0) * math.sqrt(n)
-            cost[rect] = max(1.0, self._rays[rect] / ((x1 - x0) * (y1 - y0) * max(n, 1)))
+            cost[rect] = max(1.0, rays / ((x1 - x0) * (y1 - y0) * max(n, 1)))
         mean_weight = float(np.mean([sigma[r] * math.sqrt(cost[r]) for r in self.tiles]))
         for rect in self.tiles:
-            n = self._samples[rect]
+            n = self._planned[rect]
             if n >= self.settings.spp or self._target[rect] != n:
                 continue  # at the cap, or stopped in an earlier round
             if self.threshold > 0:
@@ -194,65 +180,44 @@ class AdaptiveSampler:
             total = math.ceil(min(2 * n, max(n + 1, wanted)))
             self._target[rect] = min(self.settings.spp, _round_up(total, self.step))
 
-    def result(self) -> AdaptiveResult:
-        if self._issued:
-            raise RuntimeError("the last round's tiles are not all in")
-        samples = np.zeros((self.settings.height, self.settings.width), np.int64)
-        for (x0, y0, x1, y1), n in self._samples.items():
-            samples[y0:y1, x0:x1] = n
-        count = samples[..., None]
-        image = ((self._sums[0] + self._sums[1]) / count).astype(np.float32)
-        even = (self._sums[0] / ((count + 1) // 2)).astype(np.float32)
-        n_odd = count // 2
-        odd = np.where(n_odd > 0, self._sums[1] / np.maximum(n_odd, 1), 0.0).astype(np.float32)
-        albedo = normal = None
-        if self._features is not None:
-            albedo, normal = (self._features / count).astype(np.float32)
-        return AdaptiveResult(image, even, odd, samples, dict(self.errors), list(self.rounds), self.floor or 0.0,
-                              albedo, normal)
+    def result(self, rasterizer: Rasterizer) -> AdaptiveResult:
+        """The finished adaptive render, from the frame's rasterizer."""
+        frame_image = rasterizer.result()
+        return AdaptiveResult(frame_image.image, frame_image.even, frame_image.odd, rasterizer.samples(),
+                              dict(self.errors), list(self.rounds), self.floor or 0.0, frame_image.albedo,
+                              frame_image.normal)
 
 
-def render_adaptive(run_round: RoundRunner, settings: RenderSettings, noise_threshold: float,
-                    min_spp: int = SAMPLES_PER_UNIT, *, frame: int = 0, tile: int = TILE_SIZE,
-                    samples_per_unit: int = SAMPLES_PER_UNIT) -> AdaptiveResult:
-    """Render adaptively with `run_round(units) -> the TILEs of those units` (one frame barrier per call).
-    `settings.spp` is the most samples any pixel gets."""
+def trace_adaptive(tracer, settings: RenderSettings, noise_threshold: float, min_spp: int = SAMPLES_PER_UNIT, *,
+                   frame: int = 0, tile: int = TILE_SIZE, samples_per_unit: int = SAMPLES_PER_UNIT) -> AdaptiveResult:
+    """An adaptive render traced one unit after another in this process (no actors), by a PathTracer or anything
+    with `trace(unit) -> TileResult`. `settings.spp` is the most samples any pixel gets."""
     sampler = AdaptiveSampler(settings, noise_threshold, min_spp, frame=frame, tile=tile,
                               samples_per_unit=samples_per_unit)
-    while units := sampler.next_round():
-        sampler.add(run_round(units))
-    return sampler.result()
+    units = _numbered(sampler.first_round(), 0)
+    rasterizer = Rasterizer(settings.width, settings.height, settings.spp, units, settings.features)
+    while units:
+        for unit in units:
+            rasterizer.add(tracer.trace(unit))
+        units = _numbered(sampler.next_round(rasterizer), units[-1].unit_id + 1)
+        rasterizer.extend(units)
+    return sampler.result(rasterizer)
 
 
-def tracer_rounds(tracer) -> RoundRunner:
-    """Rounds traced one unit after another in this process (no actors), by a PathTracer or anything with
-    `trace(unit) -> TileResult`."""
-    return lambda units: [tracer.trace(u) for u in units]
+def render_adaptive(engine, scene, settings: RenderSettings, noise_threshold: float,
+                    min_spp: int = SAMPLES_PER_UNIT, *, frame: int = 0, steal: bool = True,
+                    on_tile: Callable[[TileResult, Rasterizer], None] | None = None, tile: int = TILE_SIZE,
+                    samples_per_unit: int = SAMPLES_PER_UNIT):
+    """An adaptive render on an engine's actors: every round within one frame session (one SCENE, one barrier
+    that each round reopens). Returns the engine's RenderResult, whose `adaptive` is the AdaptiveResult."""
+    sampler = AdaptiveSampler(settings, noise_threshold, min_spp, frame=frame, tile=tile,
+                              samples_per_unit=samples_per_unit)
+    return engine.render(scene, settings, steal=steal, frame=frame, on_tile=on_tile, planner=sampler)
 
 
-def engine_rounds(engine, scene, settings: RenderSettings, *, steal: bool = True,
-                  on_tile: Callable[[TileResult], None] | None = None) -> RoundRunner:
-    """Rounds rendered by an engine's actors (LocalEngine or RayEngine), each one frame of the frame protocol (its
-    barrier included). `on_tile(tile)` sees each tile as it arrives (for progress)."""
-
-    def run(units: list[WorkUnit]) -> list[TileResult]:
-        tiles = []
-
-        def collect(tile: TileResult, _rasterizer) -> None:
-            tiles.append(tile)
-            if on_tile is not None:
-                on_tile(tile)
-
-        engine.render(scene, settings, steal=steal, frame=units[0].frame, units=units, on_tile=collect)
-        return tiles
-
-    return run
+def _numbered(units: list[WorkUnit], first_id: int) -> list[WorkUnit]:
+    return [replace(u, unit_id=first_id + i) for i, u in enumerate(units)]
 
 
 def _round_up(value: int, step: int) -> int:
     return -(-value // step) * step
-
-
-def _finite(values: np.ndarray) -> np.ndarray:
-    bad = ~np.isfinite(values)
-    return np.where(bad, np.float32(0.0), values) if bad.any() else values

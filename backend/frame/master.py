@@ -10,7 +10,7 @@ One frame at the master (Heirich & Arvo 1997, §2.2 and §3), in phases:
 3. stats: each actor answers the ACK with its STATS; with all of them in, the master stops, and the next frame may
    start.
 
-Lost actors (the host reports a dead process as an ERROR with "lost": True): the master opens a new round, an
+Lost actors (the host tells the master of a dead process by `lose`, never by a message): the master opens a new round, an
 END_OF_FRAME naming the lost actors to everyone alive, so that no actor waits for a steal answer that will never
 come. When every live actor has asked in the new round and units are still missing, those units were on the lost
 actors (an actor only asks once it holds no work, and every TILE precedes its sender's request on the same
@@ -24,11 +24,11 @@ import itertools
 import logging
 import time
 from dataclasses import replace
-from typing import Callable
+from typing import Callable, Protocol
 
 from troupe.protocol import Actor, MessageType, method
 
-from .payloads import PayloadError, settings_to_wire, tile_from_wire, unit_to_wire
+from .payloads import PayloadError, check_unit_within, settings_to_wire, tile_from_wire, unit_to_wire
 from .rasterizer import FrameImage, Rasterizer
 from ..render.work import RenderSettings, TileResult, WorkUnit
 
@@ -116,6 +116,12 @@ def _is(value: object, expected: int | str) -> bool:
     return type(value) is type(expected) and value == expected
 
 
+class RoundPlanner(Protocol):
+    """Plans a frame's sampling rounds from what the frame's rasterizer holds (adaptive.AdaptiveSampler)."""
+
+    def next_round(self, rasterizer: Rasterizer) -> list[WorkUnit]: ...
+
+
 class RenderFailed(RuntimeError):
     """A frame that cannot finish: an actor failed to load the scene or trace a unit, or every actor was lost."""
 
@@ -135,16 +141,20 @@ class Master(Actor):
     def start(self, *, render_id: int, frame: int, actors: list[str], settings: RenderSettings, scene_hash: str,
               scene: dict, units: list[WorkUnit], steal: bool = True, hops: int = DEFAULT_HOPS,
               on_tile: Callable[[TileResult, Rasterizer], None] | None = None,
-              groups: dict[str, str] | None = None, spread: bool = True) -> None:
+              groups: dict[str, str] | None = None, spread: bool = True, planner: RoundPlanner | None = None) -> None:
         """Begin a frame: SCENE to every actor. `scene` is the SCENE payload's "scene" (inline arrays or a host's
         handle); `groups`, the digest of each of its array groups, lets an actor keep its BVH while the geometry
         is unchanged. `on_tile(tile, rasterizer)` is called for each new tile; `rasterizer.preview()` is the image
         so far. `spread`: deal the blocks in `spread_over_image` order (False: in plan order, for the study of
-        what spreading gains)."""
+        what spreading gains). `planner`: sampling rounds within this frame (adaptive sampling): once every unit's
+        TILE is in, `planner.next_round(rasterizer)` gives the next round's units (numbered on from the frame's),
+        handed out as a new round of the barrier, until it gives none."""
         if not actors:
             raise ValueError("a frame needs at least one actor")
         self.render_id, self.frame, self.settings, self.units = render_id, frame, settings, units
         self.steal, self.hops, self.on_tile, self.spread = steal, hops, on_tile, spread
+        self.planner = planner
+        self.next_unit_id = max((u.unit_id for u in units), default=-1) + 1  # for a planner's next round
         self.live = list(actors)
         self.lost: list[str] = []
         self.rasterizer = Rasterizer(settings.width, settings.height, settings.spp, units, settings.features)
@@ -325,11 +335,33 @@ class Master(Actor):
             self.reissued += len(missing)
             self.round += 1
             return self._hand_out(missing)
+        if self.planner is not None and self._next_sampling_round():
+            return
         self.trace_ended = self._clock()
         self.phase = "stats"
         self.heard = {a: self.trace_ended for a in self.live}
         for actor in self.live:
             self.send(actor, M.TERMINATE_ACK, {"frame": self.frame})
+
+    def _next_sampling_round(self) -> bool:
+        """Hand out the planner's next round, if it has one; False when the frame's sampling is done."""
+        try:
+            units = [replace(u, unit_id=self.next_unit_id + i, frame=self.frame)
+                     for i, u in enumerate(self.planner.next_round(self.rasterizer))]
+            for unit in units:
+                check_unit_within(unit, self.settings)
+            self.rasterizer.extend(units)
+        except Exception as err:  # noqa: BLE001 - the planner failed: the render ends with its error
+            self.callback_error = err
+            self._fail(f"the sampling planner raised {err!r}")
+            return True
+        if not units:
+            return False
+        self.next_unit_id += len(units)
+        self.units = self.units + units
+        self.round += 1
+        self._hand_out(units)
+        return True
 
     # --- stats ---
     @method(M.STATS)
@@ -347,11 +379,7 @@ class Master(Actor):
     @method(M.ERROR)
     def on_error(self, msg) -> None:
         p = msg.payload if isinstance(msg.payload, dict) else {"error": repr(msg.payload)}
-        actor = p.get("actor", msg.sender)
-        if not isinstance(actor, str):
-            actor = msg.sender
-        if p.get("lost") is True:
-            return self._actor_lost(actor, p.get("error", "lost"))
+        actor = msg.sender  # a report speaks for its sender only: no message can have another actor taken as lost
         active = self.phase in ("loading", "tracing")
         # An error report without "fatal" comes from the event loop itself: a handler raised unexpectedly, so the
         # actor's state is unknown and the frame may never finish.
@@ -359,7 +387,10 @@ class Master(Actor):
             return self._fail(f"{actor}: {p.get('error')}")
         log.warning("master: %s reported (%s): %s", actor, p.get("type"), p.get("error"))
 
-    def _actor_lost(self, actor: str, why: str) -> None:
+    def lose(self, actor: str, why: str) -> None:
+        """The hosting engine saw `actor` gone (its process exited, its host stopped answering, or it stopped an
+        actor that `silent` named): its outstanding units will be re-issued. Called by the host between two
+        messages, never by a message: a verdict that an actor is lost is the master's and its host's own."""
         if self.phase in ("idle", "done", "failed") or actor not in self.live:
             return
         log.warning("master: frame %d: lost %s (%s)", self.frame, actor, why)

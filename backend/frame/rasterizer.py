@@ -2,8 +2,11 @@
 
 Floating-point addition is not associative, so the order of the sums is fixed: each tile rectangle adds its sample
 ranges in ascending order, in float64, and a range that arrives early waits until the ranges before it are in.
-The finished image is (even + odd) / spp rounded once to float32, bitwise the same for any number of actors, any
-stealing, any re-issued unit; so are the denoising features' images (albedo, normal), summed the same way.
+The finished image is (even + odd) / n rounded once to float32, n the samples of the pixel's tile (the frame's spp,
+unless adaptive sampling stopped the tile early: `extend` adds a round's units to the frame), bitwise the same for
+any number of actors, any stealing, any re-issued unit; so are the denoising features' images (albedo, normal),
+summed the same way. It is the one accumulator of a frame: the engines' results, a progressive display
+(`tile_preview`) and the adaptive planner (`tile_sums`) all read it.
 """
 from __future__ import annotations
 
@@ -43,12 +46,13 @@ class _TileSums:
     a tile is added in microseconds: this bounds how many tiles a second one master takes in), and the ranges that
     arrived before one ahead of them."""
 
-    __slots__ = ("starts", "next", "samples", "sums", "waiting")
+    __slots__ = ("starts", "next", "samples", "rays", "sums", "waiting")
 
     def __init__(self, starts: list[int], height: int, width: int, layers: int):
         self.starts = sorted(starts)
         self.next = 0  # index of the next sample range to add
         self.samples = 0  # samples included in `sums`
+        self.rays = 0  # rays traced for them
         self.sums = np.zeros((layers, height, width, 3), np.float64)
         self.waiting: dict[int, tuple[int, list[np.ndarray]]] = {}  # s0 -> (samples, layers)
 
@@ -60,15 +64,28 @@ class Rasterizer:
         """`features`: sum the tiles' denoising features too (a tile without them counts as zero)."""
         self.width, self.height, self.spp = width, height, spp
         self.features = features
-        starts: dict[tuple[int, int, int, int], list[int]] = {}
-        for unit in units:
-            starts.setdefault((unit.x0, unit.y0, unit.x1, unit.y1), []).append(unit.s0)
-        layers = 4 if features else 2
-        self._tiles = {rect: _TileSums(s0s, rect[3] - rect[1], rect[2] - rect[0], layers)
-                       for rect, s0s in starts.items()}
-        self._issued = {u.unit_id: (u, self._tiles[(u.x0, u.y0, u.x1, u.y1)]) for u in units}
+        self._tiles: dict[tuple[int, int, int, int], _TileSums] = {}
+        self._issued: dict[int, tuple[WorkUnit, _TileSums]] = {}
         self._received: set[int] = set()
         self.nonfinite = 0  # non-finite radiance values zeroed, a tracer bug made visible in the statistics
+        self.extend(units)
+
+    def extend(self, units: list[WorkUnit]) -> None:
+        """Add units to the frame (an adaptive round): each one's sample range must lie after every range issued
+        before for its tile, so that the tile's sums stay in ascending sample order."""
+        layers = 4 if self.features else 2
+        for unit in sorted(units, key=lambda u: u.s0):
+            rect = (unit.x0, unit.y0, unit.x1, unit.y1)
+            if unit.unit_id in self._issued:
+                raise ValueError(f"work unit {unit.unit_id} is already in the frame")
+            sums = self._tiles.get(rect)
+            if sums is None:
+                sums = self._tiles[rect] = _TileSums([], rect[3] - rect[1], rect[2] - rect[0], layers)
+            elif sums.starts and unit.s0 <= sums.starts[-1]:
+                raise ValueError(f"work unit {unit.unit_id} starts at sample {unit.s0}, not after the tile's "
+                                 f"ranges so far (the last starts at {sums.starts[-1]})")
+            sums.starts.append(unit.s0)
+            self._issued[unit.unit_id] = (unit, sums)
 
     @property
     def complete(self) -> bool:
@@ -89,6 +106,7 @@ class Rasterizer:
             layers += [np.zeros_like(tile.even) if v is None else self._finite(v) for v in (tile.albedo, tile.normal)]
         sums = issued[1]
         sums.waiting[unit.s0] = (unit.samples, layers)
+        sums.rays += int(tile.rays)
         while sums.next < len(sums.starts) and sums.starts[sums.next] in sums.waiting:
             samples, ready = sums.waiting.pop(sums.starts[sums.next])
             for layer, values in zip(sums.sums, ready):
@@ -97,19 +115,56 @@ class Rasterizer:
             sums.next += 1
         return True
 
+    @property
+    def tiles(self) -> list[tuple[int, int, int, int]]:
+        """The frame's tile rectangles (x0, y0, x1, y1)."""
+        return list(self._tiles)
+
+    def tile_sums(self, rect: tuple[int, int, int, int]) -> tuple[np.ndarray, np.ndarray, int, int]:
+        """A tile's ordered float64 sums over its samples in so far (even and odd half, (h, w, 3) each), how many
+        samples that is and the rays traced for them (read-only views: the adaptive planner's view of a tile)."""
+        sums = self._tiles[rect]
+        even, odd = sums.sums[0], sums.sums[1]
+        even.flags.writeable = odd.flags.writeable = False
+        return even, odd, sums.samples, sums.rays
+
+    def samples(self) -> np.ndarray:
+        """(H, W) int64: the samples summed into each pixel so far."""
+        counts = np.zeros((self.height, self.width), np.int64)
+        for (x0, y0, x1, y1), sums in self._tiles.items():
+            counts[y0:y1, x0:x1] = sums.samples
+        return counts
+
+    @property
+    def progress(self) -> float:
+        """The fraction of the frame's units whose tiles are in."""
+        return len(self._received) / len(self._issued) if self._issued else 1.0
+
     def preview(self) -> np.ndarray:
         """The image so far, for progressive display: every tile received, each pixel over its own sample count.
         Not bitwise stable (waiting tiles are added in arrival order); `result()` is."""
         image = np.zeros((self.height, self.width, 3), np.float32)
         for (x0, y0, x1, y1), sums in self._tiles.items():
-            total = sums.sums[0] + sums.sums[1]
-            count = sums.samples
-            for samples, (even, odd, *_) in sums.waiting.values():
-                total += even
-                total += odd
-                count += samples
-            image[y0:y1, x0:x1] = total / max(count, 1)
+            image[y0:y1, x0:x1] = self._mean(sums)[0]
         return image
+
+    def tile_preview(self, unit: WorkUnit) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+        """The mean so far over the samples in of `unit`'s tile rectangle: radiance, and albedo and normal when
+        the frame gathers features (else None), as float32 (h, w, 3) arrays (what a progressive display shows of
+        the tile a new TILE changed)."""
+        layers = self._mean(self._tiles[(unit.x0, unit.y0, unit.x1, unit.y1)])
+        return layers[0], *(layers[1:] if self.features else (None, None))
+
+    @staticmethod
+    def _mean(sums: _TileSums) -> list[np.ndarray]:
+        total = sums.sums.copy()
+        count = sums.samples
+        for samples, layers in sums.waiting.values():
+            for layer, values in zip(total, layers):
+                layer += values
+            count += samples
+        total /= max(count, 1)
+        return [(total[0] + total[1]).astype(np.float32), *total[2:].astype(np.float32)]
 
     def result(self) -> FrameImage:
         """The finished frame. Raises RuntimeError while units are missing."""
@@ -118,13 +173,15 @@ class Rasterizer:
         acc = np.zeros((4 if self.features else 2, self.height, self.width, 3), np.float64)
         for (x0, y0, x1, y1), sums in self._tiles.items():
             acc[:, y0:y1, x0:x1] = sums.sums
-        n_even, n_odd = (self.spp + 1) // 2, self.spp // 2
-        image = ((acc[0] + acc[1]) / self.spp).astype(np.float32)
-        even = (acc[0] / n_even).astype(np.float32)
-        odd = (acc[1] / n_odd).astype(np.float32) if n_odd else np.zeros_like(even)
+        # Each pixel over its own tile's samples; a pixel no unit covers stays 0.
+        count = np.maximum(self.samples(), 1)[..., None]
+        n_odd = count // 2
+        image = ((acc[0] + acc[1]) / count).astype(np.float32)
+        even = (acc[0] / ((count + 1) // 2)).astype(np.float32)
+        odd = np.where(n_odd > 0, acc[1] / np.maximum(n_odd, 1), 0.0).astype(np.float32)
         if not self.features:
             return FrameImage(image, even, odd)
-        albedo, normal = (acc[2:] / self.spp).astype(np.float32)
+        albedo, normal = (acc[2:] / count).astype(np.float32)
         return FrameImage(image, even, odd, albedo, normal)
 
     def _finite(self, values: np.ndarray) -> np.ndarray:

@@ -1,0 +1,181 @@
+"""The local engine's transport: one pipe per sender and receiver, raw wire bytes, never a blocking write.
+
+Every pipe has exactly one writing process, so a process killed in the middle of a message can cut only its own
+pipes short: the receiver drops the partial message when it sees the pipe's end, and every other sender's way
+to it is untouched (a queue shared by several writers would have stayed locked by the dead one). Nothing is
+pickled: a message is a 4-byte big-endian length and the wire bytes of `troupe.protocol.encode`.
+
+Writes never block. A process that blocked writing to a peer whose pipe is full, while that peer blocked writing
+back to it, would deadlock the two (a master handing out a frame's RAYs, an actor sending its TILEs). So each
+writer keeps what the pipe cannot take yet and sends it whenever its process next waits for mail: `Post.wait`
+waits for any pipe to become readable or for a pending write to become possible, whichever comes first.
+"""
+from __future__ import annotations
+
+import collections
+import errno
+import logging
+import os
+import select
+import struct
+import time
+
+log = logging.getLogger(__name__)
+
+_LENGTH = struct.Struct(">I")
+# A longer frame is no message of ours (a TILE of 32 × 32 pixels with its features is about 50 KB; scene arrays
+# travel through shared memory): the pipe is out of step, and is dropped rather than read as one huge message.
+MAX_MESSAGE_BYTES = 64 * 1024 * 1024
+
+
+class PipeWriter:
+    """The sending end of one pipe (a `multiprocessing` Connection, so it can be handed to a spawned process)."""
+
+    def __init__(self, connection):
+        self.connection = connection
+        self.fd = connection.fileno()
+        os.set_blocking(self.fd, False)
+        self._unsent: collections.deque[memoryview] = collections.deque()
+        self.broken = False
+
+    def send_bytes(self, data: bytes) -> None:
+        if self.broken:
+            return  # the receiver is gone: like a message on a cut link, it is lost, and its host is told
+        self._unsent.append(memoryview(_LENGTH.pack(len(data)) + bytes(data)))
+        self.flush()
+
+    @property
+    def pending(self) -> bool:
+        return bool(self._unsent) and not self.broken
+
+    def flush(self) -> None:
+        """Write what the pipe takes now, without waiting."""
+        while self._unsent and not self.broken:
+            chunk = self._unsent[0]
+            try:
+                written = os.write(self.fd, chunk)
+            except BlockingIOError:
+                return
+            except OSError as err:  # EPIPE: the reading process has exited
+                if err.errno not in (errno.EPIPE, errno.EBADF):
+                    raise
+                self.broken = True
+                self._unsent.clear()
+                return
+            if written == len(chunk):
+                self._unsent.popleft()
+            else:
+                self._unsent[0] = chunk[written:]
+
+    def close(self) -> None:
+        self._unsent.clear()
+        self.broken = True
+        self.connection.close()
+
+
+class PipeReader:
+    """The receiving end of one pipe: reassembles whole messages from whatever the pipe holds."""
+
+    def __init__(self, connection, sender: str):
+        self.connection, self.sender = connection, sender
+        self.fd = connection.fileno()
+        os.set_blocking(self.fd, False)
+        self._buffer = bytearray()
+        self.ended = False
+
+    def read(self, into: collections.deque) -> None:
+        """Append every whole message the pipe holds now to `into`; at the pipe's end, mark it ended (a partial
+        last message is dropped)."""
+        while True:
+            try:
+                chunk = os.read(self.fd, 1 << 20)
+            except BlockingIOError:
+                break
+            except OSError:
+                chunk = b""
+            if not chunk:
+                if self._buffer:
+                    log.warning("the pipe from %s ended in the middle of a message (%d bytes); dropped", self.sender,
+                                len(self._buffer))
+                self.ended = True
+                self._buffer.clear()
+                break
+            self._buffer += chunk
+        buffer, start = self._buffer, 0
+        while len(buffer) - start >= _LENGTH.size:
+            (length,) = _LENGTH.unpack_from(buffer, start)
+            if length > MAX_MESSAGE_BYTES:
+                log.warning("the pipe from %s announced a message of %d bytes; the pipe is out of step and dropped",
+                            self.sender, length)
+                self.ended = True
+                buffer.clear()
+                return
+            if len(buffer) - start - _LENGTH.size < length:
+                break
+            into.append(bytes(buffer[start + _LENGTH.size:start + _LENGTH.size + length]))
+            start += _LENGTH.size + length
+        del buffer[:start]
+
+    def close(self) -> None:
+        self.connection.close()
+
+
+class Post:
+    """One process's pipes: the readers it takes mail from and the writers it sends on."""
+
+    def __init__(self, readers: list[PipeReader], writers: list[PipeWriter]):
+        self.readers, self.writers = list(readers), list(writers)
+        self._mail: collections.deque[bytes] = collections.deque()
+
+    def wait(self, timeout: float) -> bytes | None:
+        """The next message, waiting up to `timeout` seconds for one; pending writes go out meanwhile."""
+        deadline = time.monotonic() + timeout
+        while not self._mail:
+            for writer in self.writers:
+                writer.flush()
+            if not self.readers:
+                time.sleep(max(0.0, deadline - time.monotonic()))
+                return None
+            readable, writable = _poll(self.readers, self.writers, max(0.0, deadline - time.monotonic()))
+            for reader in [r for r in self.readers if r.fd in readable]:
+                reader.read(self._mail)
+                if reader.ended:
+                    self.readers.remove(reader)
+                    reader.close()
+            if not readable and not writable and time.monotonic() >= deadline:
+                break
+        return self._mail.popleft() if self._mail else None
+
+    def ended(self, sender: str) -> bool:
+        """Whether the pipe from `sender` has ended (its process exited)."""
+        return all(r.sender != sender for r in self.readers)
+
+    def flush(self, deadline: float) -> None:
+        """Send what is pending, waiting until `deadline` (time.monotonic) at most."""
+        while any(w.pending for w in self.writers) and time.monotonic() < deadline:
+            for writer in self.writers:
+                writer.flush()
+            _poll([], self.writers, max(0.0, deadline - time.monotonic()))
+
+    def close(self) -> None:
+        for end in (*self.readers, *self.writers):
+            end.close()
+        self.readers.clear()
+        self.writers.clear()
+
+
+def _poll(readers: list[PipeReader], writers: list[PipeWriter], timeout: float) -> tuple[set[int], set[int]]:
+    """The readers' fds with something to read (or at their end) and the pending writers' fds with room."""
+    poll = select.poll()  # not select(): a master of many actors holds more than its 1024 descriptors
+    for reader in readers:
+        poll.register(reader.fd, select.POLLIN)
+    for writer in writers:
+        if writer.pending:
+            poll.register(writer.fd, select.POLLOUT)
+    readable, writable = set(), set()
+    for fd, event in poll.poll(timeout * 1000.0):
+        if event & select.POLLOUT:
+            writable.add(fd)
+        else:  # POLLIN, or POLLHUP / POLLERR: reading finds the pipe's end
+            readable.add(fd)
+    return readable, writable
