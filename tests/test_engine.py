@@ -196,9 +196,8 @@ def test_a_signalled_render_leaves_nothing(tmp_path, signum, code):
     assert_clean(pids, shm)
 
 
-def render_within(seconds: float, engine: LocalEngine, *args, **kwargs):
-    """engine.render, cancelled after `seconds`: a worker killed while it writes into a shared queue can leave
-    that queue locked (a limit of multiprocessing queues), and a test must fail rather than hang then."""
+def render_within(seconds: float, engine, *args, **kwargs):
+    """engine.render, cancelled after `seconds`: a test whose render hangs must fail rather than hang."""
     import threading
 
     outcome = {}

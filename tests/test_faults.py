@@ -233,9 +233,8 @@ def render_within_bound(engine):
     worker.start()
     worker.join(BOUND)
     if worker.is_alive():
-        master = engine._master
-        waiting = waiting_for(master)  # the master's state is gone once the render is stopped
-        master.stop()  # what LocalEngine.cancel does; the Ray engine has no cancel yet
+        waiting = waiting_for(engine._master)  # the master's state is gone once the render is stopped
+        engine.cancel()
         worker.join()
         raise AssertionError(f"the render hung: still running after {BOUND:g} s, in {waiting}")
     if "error" in outcome:

@@ -397,3 +397,25 @@ def test_a_client_session_that_keeps_failing_or_fails_otherwise_is_a_clear_error
     with pytest.raises(RayEngineError, match="10.0.0.1:6379"):
         RayEngine(address="10.0.0.1:6379").connect()
     assert calls == [1]
+
+
+def test_what_the_engine_hands_ray_is_serialised_without_pickle(cluster, cornell):
+    from ray._private import ray_constants
+    from ray._private.worker import global_worker
+
+    from troupe.backend.engines.faults import Faults
+    from troupe.protocol import Message, MessageType, encode
+
+    context = global_worker.get_serialization_context()
+    pickled = ray_constants.OBJECT_METADATA_TYPE_PYTHON
+    wire = encode(Message(MessageType.RAY, "master", [1, 0, 0, 0, 16, 16, 0, 2]))
+    faults = Faults.parse("drop:0.03,kill:0.01", seed=4)
+    group = encode(Message(MessageType.SCENE, "master", {"digest": "d", "arrays": cornell.to_arrays()[0]}))
+    # deliver / deliver_all, collect's answer, an array group in the object store, run's faults.
+    for value in (wire, [wire, wire], {"messages": [wire], "busy": 0.25}, group, faults.spec, faults.seed):
+        assert context.serialize(value).metadata != pickled, type(value)
+    assert Faults.parse(faults.spec, faults.seed) == faults  # the faults arrive as they were asked for
+    # The control: what the engine used to hand Ray (a numpy view of the scene's bytes, the Faults object) is
+    # pickled.
+    for value in (np.frombuffer(group, dtype=np.uint8), faults):
+        assert context.serialize(value).metadata == pickled

@@ -24,7 +24,7 @@ import importlib
 import threading
 import time
 from dataclasses import dataclass, field
-from typing import Callable, Protocol
+from typing import Callable, Protocol, runtime_checkable
 
 from ..frame.master import (SAMPLES_PER_UNIT, TILE_SIZE, Master, RenderCancelled, RenderFailed, RoundPlanner,
                             frame_units)
@@ -38,6 +38,7 @@ DEFAULT_TRACER = "troupe.backend.render.tracer:PathTracer"
 TileCallback = Callable[[TileResult, Rasterizer], None]
 
 
+@runtime_checkable
 class Engine(Protocol):
     """The interface of every engine (local, Ray, simulated)."""
 

@@ -97,6 +97,11 @@ class Faults:
             raise FaultSpecError(f"{SEED_ENV}: {seed_text!r} is not an integer") from None
         return cls.parse(environ.get(ENV), seed)
 
+    @property
+    def spec(self) -> str:
+        """The faults as TROUPE_FAULTS text (parse(spec, seed) gives them back): how they travel to a host."""
+        return ",".join(f"{kind}:{rate!r}" for kind, rate in self.rates)
+
     def rate(self, kind: str) -> float:
         return dict(self.rates).get(kind, 0.0)
 

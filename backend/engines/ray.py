@@ -5,9 +5,10 @@
 
 Each rendering actor is a Ray actor (`ray_hosting.ActorHost`) running our own `RenderingActor` with our own
 mailbox and event loop, unchanged; the `Master` runs unchanged in the calling process. Messages between them are
-our wire bytes; Ray only carries `bytes`. The scene's arrays go into Ray's object store once per scene hash (the
-hosts of the cluster each fetch one copy, which that host's processes map without copying) and every actor builds
-its own BVH. Actors are spread over the cluster's nodes, one per CPU unless `actors` says otherwise.
+our wire bytes; Ray only carries `bytes`. The scene's arrays go into Ray's object store by group (geometry,
+materials, lights, camera), each once per content hash (the hosts of the cluster each fetch one copy, which that
+host's processes map without copying), and every actor builds its own BVH, which it keeps while the geometry is
+unchanged: an animation frame where only the camera moved sends only the camera. Actors are spread over the cluster's nodes, one per CPU unless `actors` says otherwise.
 
 `TROUPE_FAULTS` injects faults into every message between them (`faults.py`); the master passes what it asks for
 to each actor, so the variable needs to be set only where the master runs.
@@ -39,7 +40,6 @@ import time
 from collections import deque
 from dataclasses import dataclass
 
-import numpy as np
 import ray
 from ray.exceptions import RayError
 
@@ -48,7 +48,7 @@ from troupe.protocol import Message, MessageType, encode
 from .engine import DEFAULT_TRACER, HostedEngine, Placement
 from .faults import Faults
 from ..frame.master import DEFAULT_HOPS, SILENCE_FACTOR, SILENCE_FLOOR, Master
-from ..frame.payloads import scene_digest
+from ..frame.payloads import group_arrays, group_digests, scene_digest
 from .ray_hosting import ActorHost, RayChannel, host_versions
 from ..frame.rendering_actor import neighbour_table
 from ..scene.scene_data import SceneData
@@ -62,14 +62,9 @@ log = logging.getLogger(__name__)
 #   itself after about 15 s (3 s health checks × 5 failures), so this is the backstop for what Ray cannot see.
 # - A poll with nothing to bring answers after a tenth of that, so a silent actor has missed ten heartbeats before
 #   it is dropped, and an idle actor costs one round trip (about a millisecond of CPU) every 3 s.
-# - A unit is a fixed amount of work, and the units of one frame differ in cost by the scene's variance (sky
-#   against glossy interreflections), rarely by more than a few times. Ten times the slowest unit seen so far, and
-#   never less than a minute (so a first, slow unit or a large BVH build is not mistaken for a hang), is slow
-#   enough to be broken rather than unlucky; that actor's units are then worth re-issuing elsewhere.
+# How long one message may keep an actor busy is the master's to say (Master.stall_limit); the poll reports it.
 HEARTBEAT_TIMEOUT = 30.0
 HEARTBEATS_PER_TIMEOUT = 10
-STALL_FACTOR = 10.0
-STALL_FLOOR = 60.0
 _START_TIMEOUT = 120.0  # for every actor to be placed and answer (a fresh worker process imports numpy, embree)
 _STOP_GRACE = 3.0  # seconds the actors get to leave their event loops after SHUTDOWN before they are killed
 # The Ray Client server forks one process per client, and that process sometimes dies during the fork (a gRPC race,
@@ -175,7 +170,7 @@ class RayEngine(HostedEngine):
     client server, port 10001 by default); "HOST:PORT" joins the cluster whose head is there. `actors`: how many
     rendering actors (default: one per CPU of the cluster). `runtime_env` is passed to every actor (e.g. env_vars).
     `heartbeat_timeout` and `stall_timeout` (None: max(60 s, 10 × the slowest unit so far)) bound how long a silent
-    or stuck actor keeps its units; see the comments on HEARTBEAT_TIMEOUT and STALL_FACTOR. `silence_floor` is the
+    or stuck actor keeps its units; see the comment on HEARTBEAT_TIMEOUT and Master.stall_limit. `silence_floor` is the
     local engine's: the least time an actor that answers its polls but holds up the frame without sending anything
     is given before it is taken as lost (see Master.silent).
     """
@@ -207,9 +202,8 @@ class RayEngine(HostedEngine):
         self._runs: dict[str, object] = {}  # actor name -> the ObjectRef of its event loop
         self._where: dict[str, dict] = {}  # actor name -> its versions, host and node
         self._master: Master | None = None
-        self._scene_ref = None
-        self._scene_digest: str | None = None
-        self._held: set[str] = set()  # actors that hold the current scene's reference
+        self._group_refs: dict[str, object] = {}  # group digest -> the object-store ref of its wire bytes
+        self._held: dict[str, frozenset[str]] = {}  # actor name -> the group digests it was given
         self._pending: deque[bytes] = deque()  # collected from the actors, not yet handed to the master
         self._polls: dict[str, _Poll] = {}
         self._unsent: list[_BatchedChannel] = []
@@ -221,7 +215,7 @@ class RayEngine(HostedEngine):
         """Stop every actor and the post, let go of the scene, and disconnect if this engine connected. The
         engine may be used again (it reconnects)."""
         self._stop_actors()
-        self._scene_ref = self._scene_digest = None
+        self._group_refs = {}
         if self._owns_ray and ray.is_initialized():
             ray.shutdown()
         self._owns_ray = False
@@ -232,6 +226,10 @@ class RayEngine(HostedEngine):
     def handle(self, actor: str):
         """The Ray actor handle hosting `actor` (for tests and tools: `ray.kill(engine.handle("actor-1"))`)."""
         return self._hosts[actor]
+
+    def send_raw(self, actor: str, data: bytes) -> None:
+        """Put raw bytes into an actor's inbox (for tests of an actor's robustness)."""
+        self._hosts[actor].deliver.remote(data)
 
     def placement(self) -> dict[str, dict]:
         """Where each actor runs: {"host", "ip", "node", "pid"} and its versions."""
@@ -291,7 +289,8 @@ class RayEngine(HostedEngine):
             table = neighbour_table(ring, self.topology)
             now = time.monotonic()
             for name in names:
-                self._runs[name] = self._hosts[name].run.remote(self._hosts, table[name], faults)
+                self._runs[name] = self._hosts[name].run.remote(self._hosts, table[name],
+                                                                *((faults.spec, faults.seed) if faults else ()))
                 self._polls[name] = _Poll(self._hosts[name].collect.remote(self._poll_wait), now)
         except BaseException:
             self._stop_actors()
@@ -302,28 +301,36 @@ class RayEngine(HostedEngine):
             channels, inbox = endpoint.wrap(channels), endpoint.inbox(inbox)
         self._master = Master(channels, inbox)
         self._reported = set()
-        self._held = set()
+        self._held = {}
 
     # --- rendering ---
     def _troupe_broken(self) -> bool:
         return bool(self._reported) or self._any_loop_ended()
 
     def _place(self, scene: SceneData) -> Placement:
-        """Put the scene's arrays into the object store once per content hash and give each actor its reference;
-        returns the SCENE payload's "scene". The arrays travel in our own wire format (a SCENE message held in a
-        byte array), so nothing of the scene crosses a host as a pickle; the object store still maps the bytes
-        into each process of a host without a copy."""
+        """Put each group of the scene's arrays (geometry, materials, lights, camera) into the object store once
+        per content hash and give each actor the references of the current ones: a frame where only the camera
+        moved sends only the camera, and the actors keep their BVH. Each group travels in our own wire format (a
+        SCENE message's bytes), so nothing of the scene crosses a host as a pickle."""
         arrays, meta = scene.to_arrays()
-        digest = scene_digest(arrays, meta)
-        if digest != self._scene_digest:
-            wire = encode(Message(MessageType.SCENE, "master", {"digest": digest, "arrays": arrays}))
-            self._scene_ref, self._scene_digest = ray.put(np.frombuffer(wire, dtype=np.uint8)), digest
-            self._held = set()
+        digests = group_digests(arrays)
+        refs, placed = {}, {}
+        for group, members in group_arrays(arrays).items():
+            digest = digests[group]
+            ref = self._group_refs.get(digest)
+            if ref is None:
+                wire = encode(Message(MessageType.SCENE, "master", {"digest": digest, "arrays": members}))
+                ref = ray.put(wire)  # bytes: Ray stores them as msgpack, with no pickle
+                placed[group] = len(wire)
+            refs[digest] = ref
+        self._group_refs = refs  # the groups no longer used are let go here
+        current = frozenset(refs)
         for name, host in self._hosts.items():
-            if name not in self._held:
-                host.hold_scene.remote(digest, [self._scene_ref])
-                self._held.add(name)
-        return Placement(digest, {"object": digest, "meta": meta})
+            if self._held.get(name) != current:
+                host.hold_groups.remote({digest: [ref] for digest, ref in refs.items()})
+                self._held[name] = current
+        handle = {"groups": dict(digests), "meta": meta}
+        return Placement(scene_digest(arrays, meta, digests), handle, digests, placed)
 
     # --- the master's inbox: the actors' polls, and their health ---
     def _master_inbox(self, timeout: float) -> bytes | None:
@@ -361,7 +368,7 @@ class RayEngine(HostedEngine):
                                       + (f" (TROUPE_FAULTS has kill:{kill:g}: fault injection may have killed it)"
                                          if kill else ""))
         now = time.monotonic()
-        limit = self.stall_timeout or max(STALL_FLOOR, STALL_FACTOR * self._master.slowest_unit)
+        limit = self._master.stall_limit(self.stall_timeout)
         for ref in ready:
             name = polls.get(ref)
             if name is None:
@@ -439,7 +446,7 @@ class RayEngine(HostedEngine):
                     pass  # already gone
         for bookkeeping in (self._hosts, self._runs, self._where, self._polls, self._unsent, self._pending):
             bookkeeping.clear()
-        self._reported, self._held = set(), set()
+        self._reported, self._held = set(), {}
         self._master = None
 
 

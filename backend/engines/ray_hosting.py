@@ -7,15 +7,15 @@ on a lane (a Ray concurrency group) of its own, while the other lanes keep recei
 - "mail": `deliver(data)` and `deliver_all(batch)`, one thread, so the wire bytes from one sender arrive in the
   order they were sent; each call only puts the bytes into the inbox that the event loop drains between two
   handlers. This is what lets a TRANSFER that arrives while a RAY unit is being traced run before the next queued
-  RAY, exactly as on the local engine. `hold_scene` goes through this lane too, so it is always in place before
+  RAY, exactly as on the local engine. `hold_groups` goes through this lane too, so it is always in place before
   the SCENE that names it.
 - "control": `versions()`, for the master's connect-time version check, and `collect(wait)`, the master's long
   poll for the messages this actor sent it, which is also its heartbeat; both are answered even while the event
   loop is busy tracing.
 
 Every message between actors is the wire bytes of `troupe.protocol.encode`; Ray only carries `bytes`. The scene's
-arrays are the one exception: they live in Ray's object store (put once per scene hash by the engine; processes of
-one host map the same copy), and the SCENE message names them by hash.
+arrays are the one exception: they live in Ray's object store (each array group put once per content hash by the
+engine; processes of one host map the same copy), and the SCENE message names the groups by hash.
 
 The master is not a Ray actor (it runs in the caller's process, possibly a Ray Client far from the cluster), so
 messages to it wait in the sending host's outbox until the master collects them: a message to the master costs the
@@ -136,7 +136,8 @@ class ActorHost:
         self._tracer = tracer
         self._inbox: queue.SimpleQueue[bytes] = queue.SimpleQueue()
         self._outbox = Outbox()
-        self._scenes: dict[str, list] = {}  # scene hash -> [ObjectRef] of its arrays
+        self._groups: dict[str, list] = {}  # group digest -> [ObjectRef] of its arrays' wire bytes
+        self._decoded: dict[str, dict] = {}  # group digest -> its arrays, decoded once
         self._actor: RenderingActor | None = None
         # The heartbeat's view of the event loop: when the handler now running started (None while the loop
         # waits for mail or has not started).
@@ -153,10 +154,11 @@ class ActorHost:
             self._put(data)
 
     @ray.method(concurrency_group="mail")
-    def hold_scene(self, digest: str, ref: list) -> None:
-        """Keep the object-store reference of a scene's arrays (wrapped in a list, so that Ray passes the
-        reference instead of fetching the arrays here and now); older scenes are let go."""
-        self._scenes = {digest: ref}
+    def hold_groups(self, refs: dict) -> None:
+        """Keep the object-store references of the current scene's array groups by digest (each wrapped in a
+        list, so that Ray passes the reference instead of fetching the arrays here and now); groups no longer
+        used are let go."""
+        self._groups = dict(refs)
 
     @ray.method(concurrency_group="control")
     def collect(self, wait: float) -> dict:
@@ -172,10 +174,11 @@ class ActorHost:
                 "node": ray.get_runtime_context().get_node_id(), "pid": os.getpid()}
 
     @ray.method(concurrency_group="loop")
-    def run(self, peers: dict, neighbours: list[str], faults: Faults | None = None) -> dict:
-        """Run the actor's event loop until SHUTDOWN. `peers` maps actor names to ActorHost handles; `faults`, what
-        the master's TROUPE_FAULTS asked for, are injected into what this actor sends. Returns the actor's
-        counters."""
+    def run(self, peers: dict, neighbours: list[str], faults_spec: str | None = None, faults_seed: int = 0) -> dict:
+        """Run the actor's event loop until SHUTDOWN. `peers` maps actor names to ActorHost handles; the faults
+        that the master's TROUPE_FAULTS asked for (as its text and seed: nothing of ours crosses a host pickled)
+        are injected into what this actor sends. Returns the actor's counters."""
+        faults = Faults.parse(faults_spec, faults_seed)
         channels = {name: RayChannel(handle) for name, handle in peers.items() if name != self.name}
         channels["master"] = self._outbox
         inbox = self._receive
@@ -212,12 +215,19 @@ class ActorHost:
         return data
 
     def _open_scene(self, handle: dict) -> tuple[SceneData, Callable[[], None]]:
-        refs = self._scenes.get(handle.get("object"))
-        if refs is None:
-            raise LookupError(f"scene {str(handle.get('object'))[:12]} was never placed on {self.name}'s host")
-        # ray.get maps the bytes from this host's object store without a copy; decoding checks them like any
-        # message and copies the arrays out.
-        scene = decode(memoryview(ray.get(refs[0]))).payload
-        if scene.get("digest") != handle.get("object"):
-            raise LookupError(f"the scene bytes held on {self.name}'s host are not scene {handle.get('object')}")
-        return SceneData.from_arrays(scene["arrays"], handle["meta"]), lambda: None
+        groups = handle.get("groups")
+        if not isinstance(groups, dict):
+            raise LookupError(f"a SCENE handle names its array groups by digest, not {groups!r:.80}")
+        held = {digest: self._decoded.get(digest) for digest in groups.values()}
+        for digest in [d for d, arrays in held.items() if arrays is None]:
+            refs = self._groups.get(digest)
+            if refs is None:
+                raise LookupError(f"array group {str(digest)[:12]} was never placed on {self.name}'s host")
+            # Decoding checks the bytes like any message's and copies the arrays out.
+            group = decode(ray.get(refs[0])).payload
+            if group.get("digest") != digest:
+                raise LookupError(f"the bytes held on {self.name}'s host are not array group {digest}")
+            held[digest] = group["arrays"]
+        self._decoded = held  # only the groups of the scene now open are kept
+        arrays = {name: array for members in held.values() for name, array in members.items()}
+        return SceneData.from_arrays(arrays, handle["meta"]), lambda: None

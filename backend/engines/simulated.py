@@ -16,7 +16,8 @@ it and builds its BVH.
 Each render is a cold start (a fresh troupe, the clock at zero); a frame's `trace_seconds` run from the first RAY
 to the last TILE and request in, as on the other engines, and `setup_seconds` before it. An actor can be lost
 mid-frame with `kill()` (from an `on_tile` callback, say): it stops at once, and the master hears of it
-`loss_detection` seconds later, as from a real engine's liveness check.
+`loss_detection` seconds later, as from a real engine's liveness check. `TROUPE_FAULTS` injects its faults as on
+the other engines, on the virtual clock (a killed actor dies where its process would exit).
 """
 from __future__ import annotations
 
@@ -26,14 +27,15 @@ from typing import Callable
 
 from troupe.protocol import MessageType
 
-from ..frame.master import (DEFAULT_HOPS, SAMPLES_PER_UNIT, TILE_SIZE, Master, RenderCancelled, RenderFailed,
-                            RoundPlanner, frame_units)
+from ..frame.master import (DEFAULT_HOPS, SAMPLES_PER_UNIT, SILENCE_FLOOR, TILE_SIZE, Master, RenderCancelled,
+                            RenderFailed, RoundPlanner, frame_units)
 from ..frame.payloads import scene_digest
 from ..frame.rasterizer import Rasterizer
 from ..frame.rendering_actor import RenderingActor, neighbour_table
 from ..render.work import RenderSettings, TileResult, WorkUnit
 from ..scene.scene_data import SceneData
 from .engine import load_object
+from .faults import Faults
 from ..frame.result import RenderResult
 from .simulated_costs import Calibration
 from .simulated_events import LAN, EventQueue, Host, Links, Network, NetworkChannel
@@ -65,6 +67,25 @@ class SimulatedResult(RenderResult):
     losses: dict[str, float] = field(default_factory=dict)
     traced_by: dict[int, str] = field(default_factory=dict)  # unit id -> an actor that traced it
     wall_seconds: float = 0.0  # real time the simulation took
+
+
+class _KilledByFaults(BaseException):
+    """TROUPE_FAULTS' kill of a simulated actor: raised where a real process would exit, and out of every handler
+    (it is no error of the actor's), to the simulation's loop, which loses the actor."""
+
+    def __init__(self, actor: str):
+        super().__init__(actor)
+        self.actor = actor
+
+
+def _faulty(faults: Faults, host: Host, channels: dict, inbox):
+    """The host's channels and inbox under TROUPE_FAULTS, on its virtual clock."""
+
+    def exit_(code: int) -> None:
+        raise _KilledByFaults(host.name)
+
+    endpoint = faults.endpoint(host.name, clock=host.clock, exit=exit_)
+    return endpoint.wrap(channels), endpoint.inbox(inbox)
 
 
 def ring_of(names: list[str], count: int) -> dict[str, list[str]]:
@@ -109,13 +130,15 @@ class SimulatedEngine:
     `topology`: "ring", "torus" or "auto" as on the other engines, or an even number of ring neighbours.
     `tracer`: a tracer spec ("module:Name") whose tiles the actors return for units the calibration did not
     record (a test double); by default those tiles are zero. `recorded`: tiles from a calibration run.
-    `spread`: the master deals its blocks in `spread_over_image` order.
+    `spread`: the master deals its blocks in `spread_over_image` order. `silence_floor`: as the local engine's,
+    on the virtual clock.
     """
 
     def __init__(self, actors: int, calibration: Calibration, *, network: Network = LAN,
                  speeds: dict[str, float] | None = None, topology: str | int = "auto", hops: int = DEFAULT_HOPS,
                  tracer: str | None = None, recorded: dict[TileKey, TileResult] | None = None,
-                 scene_distribution: str = "master", loss_detection: float = 1.0, spread: bool = True):
+                 scene_distribution: str = "master", loss_detection: float = 1.0, spread: bool = True,
+                 silence_floor: float = SILENCE_FLOOR):
         if actors < 1:
             raise ValueError(f"actors must be at least 1, not {actors}")
         if scene_distribution not in SCENE_DISTRIBUTIONS:
@@ -125,7 +148,7 @@ class SimulatedEngine:
         unknown = set(self.speeds) - set(self.names())
         if unknown:
             raise ValueError(f"speeds name actors that do not exist: {', '.join(sorted(unknown))}")
-        self.topology, self.hops = topology, hops
+        self.topology, self.hops, self.silence_floor = topology, hops, silence_floor
         self.tracer = load_object(tracer) if tracer else None
         self.recorded = recorded or {}
         self.scene_distribution, self.loss_detection, self.spread = scene_distribution, loss_detection, spread
@@ -157,6 +180,10 @@ class SimulatedEngine:
         """Stop the render in progress (from an `on_tile` callback or another thread): it raises RenderCancelled
         before the next simulated event."""
         self._cancelled = True
+
+    def send_raw(self, actor: str, data: bytes) -> None:
+        """Put raw bytes into an actor's inbox now, during a render (for tests of an actor's robustness)."""
+        self._hosts[actor].deliver(data)
 
     def kill(self, actor: str) -> None:
         """Lose `actor` now, during a render: it stops and drops its mail; the master hears of it
@@ -201,8 +228,11 @@ class SimulatedEngine:
         while master.phase not in ("done", "failed"):
             if self._cancelled:
                 raise RenderCancelled(f"frame {frame} was cancelled")
-            if not events.run_next():
-                raise RenderFailed(f"frame {frame}: the simulation ran out of events in phase {master.phase}")
+            try:
+                if not events.run_next() and not self._wait_for_silence(master):
+                    raise RenderFailed(f"frame {frame}: the simulation ran out of events in phase {master.phase}")
+            except _KilledByFaults as killed:  # TROUPE_FAULTS' kill: the actor dies before its TILE leaves
+                self.kill(killed.actor)
             if master.idle_since is not None and master.idle_since != ticking:
                 ticking = master.idle_since
                 self._tick_after_grace(master)
@@ -214,6 +244,18 @@ class SimulatedEngine:
         result = self._result(master, settings, time.perf_counter() - wall)
         result.adaptive = planner.result(master.rasterizer) if planner is not None else None
         return result
+
+    def _wait_for_silence(self, master: Master) -> bool:
+        """Nothing is left to happen, yet the frame is not done (a message was lost): let the silence limit pass
+        on the master's clock and do what a real engine's liveness check then does, stopping the actor that the
+        master names as silent. False when that changes nothing either."""
+        host = self._hosts["master"]
+        host.t = self._events.now = max(host.t, self._events.now) + master.silence_limit(self.silence_floor)
+        self._events.running = host
+        master.tick()
+        for name in master.silent(self.silence_floor):
+            self.kill(name)
+        return self._events.pending > 0 or master.phase in ("done", "failed")
 
     def _tick_after_grace(self, master: Master) -> None:
         """Every actor has asked to terminate with units missing: tick the master, as the other engines do between
@@ -234,6 +276,9 @@ class SimulatedEngine:
         for name in names:
             self._hosts[name] = Host(name, events, self.calibration.actor, self.speeds.get(name, 1.0))
         channels = {name: NetworkChannel(host, links) for name, host in self._hosts.items()}
+        faults = Faults.from_environment()
+        if faults is not None:
+            faults.announce()
         if isinstance(self.topology, int):
             table = ring_of(names, self.topology)
         else:
@@ -242,14 +287,19 @@ class SimulatedEngine:
                                   self.scene_distribution)
         for name in names:
             host = self._hosts[name]
-            own = {k: v for k, v in channels.items() if k != name}
-            actor = RenderingActor(name, own, host.inbox, neighbours=table[name],
+            own, inbox = {k: v for k, v in channels.items() if k != name}, host.inbox
+            if faults is not None:
+                own, inbox = _faulty(faults, host, own, inbox)
+            actor = RenderingActor(name, own, inbox, neighbours=table[name],
                                    tracer_factory=self._tracer_factory(host),
                                    open_scene=self._scene_opener(host, scene, arrivals[name]), clock=host.clock)
             actor.peers.update(own)
             host.actor = actor
         master_host = self._hosts["master"]
-        master = Master({n: channels[n] for n in names}, master_host.inbox, clock=master_host.clock)
+        master_channels, master_inbox = {n: channels[n] for n in names}, master_host.inbox
+        if faults is not None:
+            master_channels, master_inbox = _faulty(faults, master_host, master_channels, master_inbox)
+        master = Master(master_channels, master_inbox, clock=master_host.clock)
         master_host.actor = master
         return master
 

@@ -56,6 +56,10 @@ class EventQueue:
             raise ValueError(f"cannot schedule at {time} s: the clock is already at {self.now} s")
         heapq.heappush(self._heap, (time, next(self._order), action))
 
+    @property
+    def pending(self) -> int:
+        return len(self._heap)
+
     def run_next(self) -> bool:
         """Run the earliest action; False when there is none."""
         if not self._heap:

@@ -48,6 +48,12 @@ MISSING_GRACE_FLOOR, MISSING_GRACE_FACTOR, MISSING_RETRIES = 1.0, 4.0, 3
 # varies with the paths' lengths, but not by more than a factor of a few between units of the same size.
 SILENCE_FACTOR = 20.0
 SILENCE_FLOOR = 60.0
+# A unit is a fixed amount of work, and the units of one frame differ in cost by the scene's variance (sky against
+# glossy interreflections), rarely by more than a few times. An actor that a host sees busy in one message for ten
+# times the slowest unit so far, and never less than a minute (so a first, slow unit or a large BVH build is not
+# mistaken for a hang), is broken rather than unlucky; its units are then worth re-issuing elsewhere.
+STALL_FACTOR = 10.0
+STALL_FLOOR = 60.0
 # Before its HELLO an actor may still be starting (a new process imports and loads its compiled kernels) and loads
 # the scene and builds its BVH: it is given at least this long.
 LOADING_SILENCE_FLOOR = 10.0
@@ -198,13 +204,22 @@ class Master(Actor):
         waited_for = {"loading": self.ready, "tracing": self.asked, "stats": self.stats}.get(self.phase)
         if waited_for is None:
             return []
-        limit = max(floor, LOADING_SILENCE_FLOOR if self.phase == "loading" else SILENCE_FACTOR * self.slowest_unit)
+        limit = self.silence_limit(floor)
         now = self._clock()
         quiet = {a: now - self.heard.get(a, now) for a in self.live if a not in waited_for}
         quiet = {a: q for a, q in quiet.items() if q > limit}
         holders = set(self.holder.values())
         suspects = [a for a in quiet if a in holders] or list(quiet)
         return [max(suspects, key=quiet.get)] if suspects else []
+
+    def silence_limit(self, floor: float = SILENCE_FLOOR) -> float:
+        """How long an actor the frame waits on may stay silent now before `silent` names it."""
+        return max(floor, LOADING_SILENCE_FLOOR if self.phase == "loading" else SILENCE_FACTOR * self.slowest_unit)
+
+    def stall_limit(self, limit: float | None = None) -> float:
+        """How long one message may keep an actor busy before its host should stop it and report it lost (a host
+        that can see inside its actors, as the Ray engine's poll does); `limit` overrides it."""
+        return limit or max(STALL_FLOOR, STALL_FACTOR * self.slowest_unit)
 
     @property
     def missing_grace(self) -> float:
