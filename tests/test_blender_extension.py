@@ -58,7 +58,7 @@ def test_the_zip_holds_the_addon_its_manifest_and_every_listed_wheel(extension):
     listed = [line for line in manifest.splitlines() if line.startswith("wheels = ")][0]
     wheels = sorted(n for n in names if n.startswith("wheels/"))
     assert [w.split("/")[1].split("-")[0].lower() for w in wheels] == ["embreex", "llvmlite", "msgpack", "numba",
-                                                                       "openexr", "tqdm", "troupe"]
+                                                                       "openexr", "openimageio", "tqdm", "troupe"]
     assert all(f'"./{w}"' in listed for w in wheels)
     assert 'platforms = ["linux-x64"]' in manifest
 

@@ -121,3 +121,33 @@ def test_every_pair_that_the_frame_protocol_uses_has_a_pipe(actors):
                 if victim != thief:
                     assert (victim, thief) in pairs
     assert all(a != b for a, b in pairs)
+
+
+def _flush_back(from_master, to_master) -> None:
+    writer = PipeWriter(to_master)
+    post = Post([PipeReader(from_master, "master")], [writer])
+    for _ in range(20):
+        writer.send_bytes(b"t" * 100_000)
+    post.flush(time.monotonic() + 30.0)
+    got = drain(post, 20)
+    writer.send_bytes(struct.pack(">I", len(got)))
+    post.flush(time.monotonic() + 30.0)
+
+
+def test_two_processes_flushing_to_each_other_at_once_do_not_wait_on_each_other():
+    peer_reader, master_writer = CONTEXT.Pipe(duplex=False)
+    master_reader, peer_writer = CONTEXT.Pipe(duplex=False)
+    peer = CONTEXT.Process(target=_flush_back, args=(peer_reader, peer_writer), daemon=True)
+    peer.start()
+    peer_reader.close()
+    peer_writer.close()
+    writer = PipeWriter(master_writer)
+    post = Post([PipeReader(master_reader, "peer")], [writer])
+    for _ in range(20):
+        writer.send_bytes(b"m" * 100_000)  # 2 MB each way: far more than either pipe holds
+    t0 = time.monotonic()
+    post.flush(t0 + 20.0)
+    assert not writer.pending and time.monotonic() - t0 < 10.0
+    got = drain(post, 21)
+    assert got[:20] == [b"t" * 100_000] * 20 and struct.unpack(">I", got[20]) == (20,)
+    peer.join(10)

@@ -26,6 +26,7 @@ _LENGTH = struct.Struct(">I")
 # A longer frame is no message of ours (a TILE of 32 × 32 pixels with its features is about 50 KB; scene arrays
 # travel through shared memory): the pipe is out of step, and is dropped rather than read as one huge message.
 MAX_MESSAGE_BYTES = 64 * 1024 * 1024
+_READ_CHUNK = 1 << 20
 
 
 class PipeWriter:
@@ -74,47 +75,63 @@ class PipeWriter:
 
 
 class PipeReader:
-    """The receiving end of one pipe: reassembles whole messages from whatever the pipe holds."""
+    """The receiving end of one pipe: reassembles whole messages from whatever the pipe holds.
+
+    The pipe is read into one buffer that lives as long as the reader, and each message is copied out of it once:
+    a tile's 25 KB then costs the master a memcpy, not a new megabyte allocation and several copies."""
 
     def __init__(self, connection, sender: str):
         self.connection, self.sender = connection, sender
         self.fd = connection.fileno()
         os.set_blocking(self.fd, False)
-        self._buffer = bytearray()
+        self._buffer = bytearray(_READ_CHUNK)
+        self._held = 0  # bytes of the buffer read but not yet taken as messages
         self.ended = False
 
     def read(self, into: collections.deque) -> None:
         """Append every whole message the pipe holds now to `into`; at the pipe's end, mark it ended (a partial
         last message is dropped)."""
-        while True:
+        while not self.ended:
+            if self._held == len(self._buffer):  # one message longer than the buffer: make room for it
+                self._buffer.extend(bytes(len(self._buffer)))
             try:
-                chunk = os.read(self.fd, 1 << 20)
+                count = os.readv(self.fd, [memoryview(self._buffer)[self._held:]])
             except BlockingIOError:
-                break
-            except OSError:
-                chunk = b""
-            if not chunk:
-                if self._buffer:
-                    log.warning("the pipe from %s ended in the middle of a message (%d bytes); dropped", self.sender,
-                                len(self._buffer))
-                self.ended = True
-                self._buffer.clear()
-                break
-            self._buffer += chunk
-        buffer, start = self._buffer, 0
-        while len(buffer) - start >= _LENGTH.size:
-            (length,) = _LENGTH.unpack_from(buffer, start)
-            if length > MAX_MESSAGE_BYTES:
-                log.warning("the pipe from %s announced a message of %d bytes; the pipe is out of step and dropped",
-                            self.sender, length)
-                self.ended = True
-                buffer.clear()
                 return
-            if len(buffer) - start - _LENGTH.size < length:
-                break
-            into.append(bytes(buffer[start + _LENGTH.size:start + _LENGTH.size + length]))
-            start += _LENGTH.size + length
-        del buffer[:start]
+            except OSError:
+                count = 0
+            if count == 0:
+                if self._held:
+                    log.warning("the pipe from %s ended in the middle of a message (%d bytes); dropped", self.sender,
+                                self._held)
+                self.ended = True
+                self._held = 0
+                return
+            self._held += count
+            self._take(into)
+
+    def _take(self, into: collections.deque) -> None:
+        buffer, start, held, needed = self._buffer, 0, self._held, 0
+        with memoryview(buffer) as view:
+            while held - start >= _LENGTH.size:
+                (length,) = _LENGTH.unpack_from(buffer, start)
+                if length > MAX_MESSAGE_BYTES:
+                    log.warning("the pipe from %s announced a message of %d bytes; the pipe is out of step and "
+                                "dropped", self.sender, length)
+                    self.ended = True
+                    self._held = 0
+                    return
+                end = start + _LENGTH.size + length
+                if end > held:
+                    needed = end - start
+                    break
+                into.append(bytes(view[start + _LENGTH.size:end]))
+                start = end
+        if start:
+            buffer[:held - start] = buffer[start:held]
+            self._held = held - start
+        if needed > len(buffer):  # room for the whole of the next message, once
+            buffer.extend(bytes(needed - len(buffer)))
 
     def close(self) -> None:
         self.connection.close()
@@ -137,11 +154,7 @@ class Post:
                 time.sleep(max(0.0, deadline - time.monotonic()))
                 return None
             readable, writable = _poll(self.readers, self.writers, max(0.0, deadline - time.monotonic()))
-            for reader in [r for r in self.readers if r.fd in readable]:
-                reader.read(self._mail)
-                if reader.ended:
-                    self.readers.remove(reader)
-                    reader.close()
+            self._read(readable)
             if not readable and not writable and time.monotonic() >= deadline:
                 break
         return self._mail.popleft() if self._mail else None
@@ -151,11 +164,22 @@ class Post:
         return all(r.sender != sender for r in self.readers)
 
     def flush(self, deadline: float) -> None:
-        """Send what is pending, waiting until `deadline` (time.monotonic) at most."""
-        while any(w.pending for w in self.writers) and time.monotonic() < deadline:
+        """Send what is pending, waiting until `deadline` (time.monotonic) at most. Mail that arrives meanwhile is
+        taken in (kept for `wait`): a peer flushing to this process at the same time must not wait on it."""
+        while time.monotonic() < deadline:
             for writer in self.writers:
                 writer.flush()
-            _poll([], self.writers, max(0.0, deadline - time.monotonic()))
+            if not any(w.pending for w in self.writers):
+                return
+            readable, _ = _poll(self.readers, self.writers, max(0.0, deadline - time.monotonic()))
+            self._read(readable)
+
+    def _read(self, readable: set[int]) -> None:
+        for reader in [r for r in self.readers if r.fd in readable]:
+            reader.read(self._mail)
+            if reader.ended:
+                self.readers.remove(reader)
+                reader.close()
 
     def close(self) -> None:
         for end in (*self.readers, *self.writers):
