@@ -126,6 +126,8 @@ class CameraData:
 @dataclass
 class Dome:
     color: tuple[float, float, float]
+    texture: str | None = None  # a lat-long image file: the world's Environment Texture
+    world_from_map: np.ndarray | None = None  # (3, 3): the texture's UsdLux lat-long frame in Blender's world
 
 
 @dataclass
@@ -429,8 +431,14 @@ def convert_camera(camera_object, render, warn) -> CameraData:
     )
 
 
+# Cycles' equirectangular map is UsdLux's lat-long map with the axes relabelled: the map's +Z (the image centre)
+# looks along Blender's +X, its +Y (the top) along +Z, its +X (a quarter in from the left) along +Y.
+LATLONG_IN_BLENDER = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+
+
 def convert_world(world, warn) -> Dome | None:
-    """The world's constant background colour × strength → a DomeLight's radiance; None when it is black."""
+    """The world's background → a DomeLight: a constant colour × strength, or an Environment Texture (an
+    equirectangular image, optionally turned by a Mapping node) × strength; None when it is black."""
     if world is None:
         return None
     tree = world.node_tree if not HAS_USE_NODES or world.use_nodes else None
@@ -445,10 +453,53 @@ def convert_world(world, warn) -> Dome | None:
             warn(f"world '{world.name}': node '{background.name}' ({background.bl_idname}) is not supported; "
                  f"the world is black")
             return None
-        color = _value(background, world.name, warn, "Color")
         strength = _value(background, world.name, warn, "Strength")
+        texture = _linked_from(background.inputs["Color"])
+        if texture is not None and texture.bl_idname == "ShaderNodeTexEnvironment":
+            return _environment_dome(world, texture, strength, warn)
+        color = _value(background, world.name, warn, "Color")
         color = tuple(c * strength for c in color)
     return Dome(color=tuple(float(c) for c in color)) if max(color) > 0.0 else None
+
+
+def _environment_dome(world, node, strength: float, warn) -> Dome | None:
+    """A world's Environment Texture as a textured DomeLight, oriented as Cycles shows it."""
+    where = f"world '{world.name}': Environment Texture '{node.name}'"
+    image = node.image
+    if image is None:
+        warn(f"{where} has no image; the world is black")
+        return None
+    if node.projection != "EQUIRECTANGULAR":
+        warn(f"{where}: the {node.projection.lower()} projection is not supported; the world is black")
+        return None
+    if image.packed_file is not None or image.source != "FILE":
+        warn(f"{where}: image '{image.name}' is not a file on disk (packed or generated); save it as a file to "
+             "render it with Troupe; the world is black")
+        return None
+    lookup = _mapping_rotation(_linked_from(node.inputs["Vector"]), where, warn)
+    # Cycles shows in world direction d the texel of direction lookup·d; the dome shows the texel of its map frame's
+    # direction world_from_map⁻¹·d: so world_from_map = lookup⁻¹ · LATLONG_IN_BLENDER.
+    return Dome(color=(float(strength),) * 3, texture=bpy.path.abspath(image.filepath, library=image.library),
+                world_from_map=lookup.T @ LATLONG_IN_BLENDER)
+
+
+def _mapping_rotation(node, where: str, warn) -> np.ndarray:
+    """The rotation a Mapping node applies to the direction an Environment Texture looks up (identity without
+    one); its scale and location, which do not turn a direction, are warned about."""
+    if node is None or node.bl_idname == "ShaderNodeTexCoord":
+        return np.eye(3)
+    if node.bl_idname != "ShaderNodeMapping":
+        warn(f"{where}: its Vector comes from '{node.name}' ({node.bl_idname}), which Troupe does not evaluate; "
+             "the image is mapped as without it")
+        return np.eye(3)
+    from mathutils import Euler
+
+    rotation = np.array(Euler(tuple(node.inputs["Rotation"].default_value), "XYZ").to_matrix(), np.float64)
+    location, scale = (tuple(node.inputs[name].default_value) for name in ("Location", "Scale"))
+    if any(abs(v) > 1e-9 for v in location) or any(abs(v - 1.0) > 1e-9 for v in scale):
+        warn(f"{where}: Mapping '{node.name}' location and scale are not supported for an environment; only its "
+             "rotation is used")
+    return rotation.T if node.vector_type == "TEXTURE" else rotation
 
 
 # --- writing the stage ----------------------------------------------------------------------------------------
@@ -672,4 +723,10 @@ def export_depsgraph(depsgraph) -> Export:
         usd = UsdLux.DomeLight.Define(writer.stage, ENVIRONMENT)
         usd.CreateColorAttr(Gf.Vec3f(*dome.color))
         usd.CreateIntensityAttr(1.0)
+        if dome.texture is not None:
+            usd.CreateTextureFileAttr(Sdf.AssetPath(dome.texture))
+            usd.CreateTextureFormatAttr(UsdLux.Tokens.latlong)
+            turn = np.eye(4)
+            turn[:3, :3] = dome.world_from_map
+            usd.AddTransformOp().Set(_matrix(turn))
     return Export(writer.stage, list(warn))

@@ -312,15 +312,20 @@ def test_warnings_reach_blender_by_name(tmp_path, capfd):
 
 
 # --- brightness against Cycles, per light type ---------------------------------------------------------------------
-def _lit_floor(light):
-    """A white diffuse floor and sphere seen from above, lit by one light that the camera does not see."""
-    scene = new_scene((48, 48))
+def _white_floor_and_ball(resolution, ball):
+    scene = new_scene(resolution)
     white = diffuse("White", (0.8, 0.8, 0.8))
     bpy.ops.mesh.primitive_plane_add(size=40)
     bpy.context.object.data.materials.append(white)
-    bpy.ops.mesh.primitive_uv_sphere_add(radius=1.0, location=(0, 0, 1))
+    bpy.ops.mesh.primitive_uv_sphere_add(radius=1.0, location=ball)
     bpy.ops.object.shade_smooth()
     bpy.context.object.data.materials.append(white)
+    return scene
+
+
+def _lit_floor(light):
+    """A white diffuse floor and sphere seen from above, lit by one light that the camera does not see."""
+    scene = _white_floor_and_ball((48, 48), (0, 0, 1))
     add_camera((0, 0, 9), (0, 0, 0), lens=50.0)
     light()
     return scene
@@ -348,15 +353,8 @@ def _constant_world(color):
     bpy.context.scene.world = world
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize("light", sorted(LIGHTS))
-def test_mean_brightness_matches_cycles(light, tmp_path):
-    """Direct lighting only (Cycles' 0 bounces, Troupe's max depth 2), so that the comparison is of the light units
-    and not of two integrators' indirect light. Tolerance 1%: at 256 spp over 48 × 48 pixels the mean moves by
-    under 0.1% from one seed to another, and Troupe and Cycles were measured within 0.05% of each other for every
-    light here; 1% leaves room for the engines' different pixel sampling (Cycles' filter is made a one-pixel box)
-    while any slip in a conversion factor (π, 4π, an area, a radius for a diameter) is far larger."""
-    scene = _lit_floor(LIGHTS[light])
+def direct_light_renders(scene, tmp_path) -> tuple[np.ndarray, np.ndarray]:
+    """The scene by Cycles and by Troupe, direct light only, 256 spp, Cycles' pixel filter a one-pixel box."""
     scene.render.engine = "CYCLES"
     scene.cycles.device = "CPU"
     scene.cycles.samples = 256
@@ -369,6 +367,72 @@ def test_mean_brightness_matches_cycles(light, tmp_path):
     scene.render.threads = 2
     cycles = render_still(scene, tmp_path / "cycles.exr")
     troupe_settings(scene, samples=256, bounces=0, seed=1)
-    troupe = render_still(scene, tmp_path / "troupe.exr")
+    return cycles, render_still(scene, tmp_path / "troupe.exr")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("light", sorted(LIGHTS))
+def test_mean_brightness_matches_cycles(light, tmp_path):
+    """Direct lighting only (Cycles' 0 bounces, Troupe's max depth 2), so that the comparison is of the light units
+    and not of two integrators' indirect light. Tolerance 1%: at 256 spp over 48 × 48 pixels the mean moves by
+    under 0.1% from one seed to another, and Troupe and Cycles were measured within 0.05% of each other for every
+    light here; 1% leaves room for the engines' different pixel sampling (Cycles' filter is made a one-pixel box)
+    while any slip in a conversion factor (π, 4π, an area, a radius for a diameter) is far larger."""
+    scene = _lit_floor(LIGHTS[light])
+    cycles, troupe = direct_light_renders(scene, tmp_path)
     assert cycles.mean() > 0.02
     assert troupe.mean(axis=(0, 1)) == pytest.approx(cycles.mean(axis=(0, 1)), rel=0.01)
+
+
+# --- an HDRI world against Cycles ----------------------------------------------------------------------------------
+def _hdri(path) -> None:
+    """A lat-long test sky no two directions confuse: hue by longitude, brightness by latitude, and a small sun."""
+    import OpenImageIO as oiio
+
+    height, width = 64, 128
+    rows, columns = np.mgrid[0:height, 0:width]
+    hue = 2 * np.pi * (columns + 0.5) / width
+    brightness = 0.2 + 0.8 * (1.0 - (rows + 0.5) / height)
+    sky = np.stack([1.0 + np.cos(hue), 1.0 + np.cos(hue - 2.1), 1.0 + np.cos(hue + 2.1)], axis=-1)
+    sky = (sky * brightness[..., None] * 0.5).astype(np.float32)
+    sky[14:17, 40:43] = 400.0  # above the horizon, a third of the way round
+    out = oiio.ImageOutput.create(str(path))
+    out.open(str(path), oiio.ImageSpec(width, height, 3, "float"))
+    out.write_image(sky)
+    out.close()
+
+
+def _hdri_world(path, strength=1.5, rotation_deg=None):
+    world = new_world("HDRI")
+    nodes, links = world.node_tree.nodes, world.node_tree.links
+    texture = nodes.new("ShaderNodeTexEnvironment")
+    texture.image = bpy.data.images.load(str(path))
+    background = nodes["Background"]
+    background.inputs["Strength"].default_value = strength
+    links.new(texture.outputs["Color"], background.inputs["Color"])
+    if rotation_deg is not None:
+        mapping = nodes.new("ShaderNodeMapping")
+        mapping.inputs["Rotation"].default_value = [math.radians(a) for a in rotation_deg]
+        coordinates = nodes.new("ShaderNodeTexCoord")
+        links.new(coordinates.outputs["Generated"], mapping.inputs["Vector"])
+        links.new(mapping.outputs["Vector"], texture.inputs["Vector"])
+    bpy.context.scene.world = world
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("rotation", [None, (0, 0, 70)], ids=["as-is", "mapping-turned-70-about-z"])
+def test_an_hdri_world_matches_cycles_region_by_region(rotation, tmp_path):
+    """The sky seen directly and the floor and sphere it lights (direct light only, as in the brightness test), in
+    a 4 × 4 grid of regions: each region's mean within 3 % of Cycles'. At 256 spp a region's mean moves by under
+    0.5 % between seeds; a map turned the wrong way, mirrored or off by a quarter turn moves a region's hue and
+    brightness by tens of per cent."""
+    _hdri(tmp_path / "sky.exr")
+    scene = _white_floor_and_ball((64, 48), (0, 4, 1))
+    add_camera((0, -6, 2.5), (80, 0, 0), lens=18.0)  # looking along +Y, the horizon a third of the way down
+    _hdri_world(tmp_path / "sky.exr", rotation_deg=rotation)
+    cycles, troupe = direct_light_renders(scene, tmp_path)
+    regions = [(slice(r * 12, (r + 1) * 12), slice(c * 16, (c + 1) * 16)) for r in range(4) for c in range(4)]
+    for region in regions:
+        expected = cycles[region].mean(axis=(0, 1))
+        assert expected.max() > 0.05
+        assert troupe[region].mean(axis=(0, 1)) == pytest.approx(expected, rel=0.03, abs=0.01), region

@@ -257,7 +257,7 @@ def area_density(light, p):
 
 
 def infinite_density(light):
-    return lambda d: np.where(light.seen(d), light.pdf_direction(), 0.0)
+    return lambda d: np.where(light.seen(d), light.pdf_direction(d), 0.0)
 
 
 def light_case(name: str):

@@ -382,7 +382,6 @@ def test_distant_and_dome_lights(tmp_path):
         dome = UsdLux.DomeLight.Define(stage, "/W/Sky")
         dome.CreateColorAttr(Gf.Vec3f(0.5, 0.6, 0.7))
         dome.CreateIntensityAttr(2.0)
-        dome.CreateTextureFileAttr(Sdf.AssetPath("sky.exr"))
     scene = light_scene(tmp_path, define)
     assert scene.light_kind.tolist() == [DISTANT, DISTANT, DOME]
     # unnormalized: a disk of radiance 1000 and half angle 1 degree, cosine-weighted over its cone
@@ -390,7 +389,8 @@ def test_distant_and_dome_lights(tmp_path):
                        rtol=1e-6)
     assert scene.light_size[0, 0] == pytest.approx(math.radians(1.0))
     assert np.allclose(scene.light_radiance[2], [1.0, 1.2, 1.4])
-    assert len(scene.warnings) == 1 and "/W/Sky" in scene.warnings[0] and "sky.exr" in scene.warnings[0]
+    assert scene.light_size[2, 0] == 0.0 and scene.light_environment is None  # a dome of constant colour
+    assert scene.warnings == []
 
 
 def test_color_temperature(tmp_path):

@@ -19,7 +19,7 @@ from .camera import LENS_RADIUS, generate1
 from .embree import intersect, occluded
 from .jit import njit
 from .lights import emissive_mesh, light_set
-from .lights.base import PMF, RADIANCE
+from .lights.base import PMF
 from .sampling import basis, power_heuristic
 
 RR_DEPTH = 5  # Mitsuba's default: roulette starts after five bounces
@@ -59,7 +59,7 @@ def emission_weight(strategy, bsdf_pdf, light_pdf):
 
 @njit
 def trace_unit(scene, scratch, corners, face_normals, vertex_normals, smooth, material_ids, materials,
-               lights, light_count, light_cdf, area_count, infinite_count, mesh_pmf,
+               lights, light_count, light_cdf, area_count, infinite_count, mesh_pmf, environment,
                mesh_slot_of, mesh_corners, mesh_table, mesh_cdf,
                camera, options, epsilon, x0, y0, x1, y1, s0, s1, even, odd, albedo_sums, normal_sums):
     """Traces the unit's paths into the per-pixel sums `even` and `odd` (of even and odd sample indices) and, when
@@ -107,11 +107,10 @@ def trace_unit(scene, scratch, corners, face_normals, vertex_normals, smooth, ma
                     if prim < 0:
                         for j in range(area_count, area_count + infinite_count):
                             if light_set.seen1(lights, j, dx, dy, dz):
-                                w = emission_weight(strategy, bsdf_pdf,
-                                                    lights[j, PMF] * light_set.pdf_direction1(lights, j))
-                                lr += br * lights[j, RADIANCE] * w
-                                lg += bg * lights[j, RADIANCE + 1] * w
-                                lb += bb * lights[j, RADIANCE + 2] * w
+                                w = emission_weight(strategy, bsdf_pdf, lights[j, PMF] * light_set.pdf_direction1(
+                                    lights, j, environment, dx, dy, dz))
+                                er, eg, eb = light_set.radiance_at_infinity1(lights, j, environment, dx, dy, dz)
+                                lr, lg, lb = lr + br * er * w, lg + bg * eg * w, lb + bb * eb * w
                     elif mesh_slot_of[prim] >= 0:
                         er, eg, eb = emissive_mesh.emitted1(mesh_table, mesh_slot_of, prim, dx, dy, dz)
                         w = emission_weight(strategy, bsdf_pdf, mesh_pmf * emissive_mesh.pdf_hit1(
@@ -163,7 +162,7 @@ def trace_unit(scene, scratch, corners, face_normals, vertex_normals, smooth, ma
                         u_select = draw1(sampler, key0, key1, dim + LIGHT_CHOICE)
                         v1, v2 = draw2(sampler, key0, key1, dim + LIGHT_POINT)
                         wx, wy, wz, dist, rr, rg, rb, light_pdf, delta = light_set.set_sample1(
-                            lights, light_count, light_cdf, mesh_corners, mesh_table, mesh_cdf, qx, qy, qz,
+                            lights, light_count, light_cdf, mesh_corners, mesh_table, mesh_cdf, environment, qx, qy, qz,
                             u_select, v1, v2)
                         if light_pdf > 0.0 and wx * gx + wy * gy + wz * gz > 0.0 and max(rr, max(rg, rb)) > 0.0:
                             wix = wx * tx + wy * ty + wz * tz

@@ -118,8 +118,8 @@ class PathTracer:
         rays, shadow_rays, nonfinite = kernel.trace_unit(
             g.embree.handle, self.scratch, g.corners, g.face_normals, g.vertex_normals, g.smooth,
             self.material_ids, self.materials, lights.table, lights.count, lights.cdf, lights.area_count,
-            lights.infinite_count, lights.mesh_pmf, mesh.slot_of, mesh.corners, mesh.table, mesh.cdf,
-            self.camera.row, self.options, self.epsilon, unit.x0, unit.y0, unit.x1, unit.y1, unit.s0, unit.s1,
+            lights.infinite_count, lights.mesh_pmf, lights.environment, mesh.slot_of, mesh.corners, mesh.table,
+            mesh.cdf, self.camera.row, self.options, self.epsilon, unit.x0, unit.y0, unit.x1, unit.y1, unit.s0, unit.s1,
             even, odd, albedo, normal)
         self.nonfinite_paths += nonfinite
         self.ray_counts["intersect"] += rays

@@ -56,12 +56,17 @@ class SceneData:
     light_radiance: np.ndarray  # (L, 3) float32: radiance; DISTANT: irradiance normal to the light;
     #                             SPHERE with radius 0: radiant intensity of a point light
     light_size: np.ndarray  # (L, 2) float32: RECT (width, height); DISK, SPHERE (radius, 0);
-    #                         DISTANT (half angle in radians, 0); DOME unused
+    #                         DISTANT (half angle in radians, 0); DOME (1 if it shows light_environment, 0)
     camera: Camera
     # UsdLuxShapingAPI cones, (L, 2) float32: cos of the cone's half angle and its softness; (-1, 0) where a light
     # is unshaped; None when no light is. The light fades as smoothstep(0, 1, (cosθ − cos_cone) /
     # ((1 − cos_cone) · softness)) with θ measured from its −Z axis (Cycles' spot light with blend = softness).
     light_cone: np.ndarray | None = None
+    # The environment map of the DomeLight whose light_size[0] is 1 (at most one): linear RGB (H, W, 3) float32 in
+    # UsdLux's lat-long layout, which that light's radiance multiplies, and the rotation (3, 3) float64 from the
+    # map's frame to the world. None when no dome has a texture.
+    light_environment: np.ndarray | None = None
+    light_environment_to_world: np.ndarray | None = None
     meters_per_unit: float = 0.01
     up_axis: str = "Y"
     material_names: list[str] = field(default_factory=list)

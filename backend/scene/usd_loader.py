@@ -121,6 +121,7 @@ class _StageReader:
         self.tri_chunks, self.normal_chunks, self.material_chunks, self.sided_chunks = [], [], [], []
         self.lights: list[tuple[int, np.ndarray, np.ndarray, tuple[float, float]]] = []
         self.cones: list[tuple[float, float]] = []
+        self.environment: tuple[np.ndarray, np.ndarray] | None = None  # a textured dome's map and rotation
         self.cameras: list[Usd.Prim] = []
         self.settings: list[Usd.Prim] = []
         self.subdivided: list[str] = []
@@ -473,11 +474,7 @@ class _StageReader:
                 radiance = radiance * math.pi * math.sin(angle / 2.0) ** 2
             normalize, size = False, (angle / 2.0, 0.0)
         else:  # DOME
-            dome = UsdLux.DomeLight(prim)
-            texture = dome.GetTextureFileAttr().Get(self.time) if dome else None
-            if texture and texture.path:
-                self.warn(f"{path}: DomeLight texture {texture.path!r} is not supported; its colour is used")
-            normalize, size = False, (0.0, 0.0)
+            normalize, size = False, (1.0 if self._environment_of(prim, rigid) else 0.0, 0.0)
         if normalize:
             if area <= 0.0:
                 self.warn(f"{path}: normalized light has zero area; skipped")
@@ -488,6 +485,34 @@ class _StageReader:
             return
         self.lights.append((kind, rigid, radiance, size))
         self.cones.append(cone)
+
+    def _environment_of(self, prim: Usd.Prim, rigid) -> bool:
+        """Read a DomeLight's lat-long texture as the scene's environment map; False if it shows none (no texture,
+        another format, or another dome's map already taken)."""
+        dome = UsdLux.DomeLight(prim)
+        texture = dome.GetTextureFileAttr().Get(self.time) if dome else None
+        if not (texture and texture.path):
+            return False
+        path = prim.GetPath()
+        layout = _get(dome.GetTextureFormatAttr(), self.time, "automatic")
+        if layout not in ("automatic", "latlong"):
+            self.warn(f"{path}: DomeLight texture:format {layout!r} is not supported (only latlong); its colour is "
+                      "used")
+            return False
+        if self.environment is not None:
+            self.warn(f"{path}: a second DomeLight with a texture; only the first one's map is shown, this one "
+                      "gives its colour")
+            return False
+        file = texture.resolvedPath or str(Path(self.stage.GetRootLayer().realPath).parent / texture.path)
+        from .images import ImageError, read_image  # OpenImageIO is loaded only for scenes with images
+
+        try:
+            image = read_image(file, "auto", used_by=f"DomeLight {path}")
+        except ImageError as err:
+            raise SceneError(str(err)) from None
+        world_from_map = np.asarray(rigid, np.float64).T[:3, :3]
+        self.environment = (np.ascontiguousarray(image[..., :3]), world_from_map)
+        return True
 
     def _cone(self, prim: Usd.Prim, kind: int) -> tuple[float, float]:
         """(cos of the cone's half angle, softness) of a shaped light; (-1, 0) for an unshaped one."""
@@ -593,6 +618,8 @@ class _StageReader:
             light_size=np.array([s for *_, s in self.lights], np.float32).reshape(-1, 2),
             light_cone=(np.array(self.cones, np.float32).reshape(-1, 2)
                         if any(c[0] > -1.0 for c in self.cones) else None),
+            light_environment=None if self.environment is None else self.environment[0],
+            light_environment_to_world=None if self.environment is None else self.environment[1],
             camera=camera,
             meters_per_unit=float(UsdGeom.GetStageMetersPerUnit(self.stage)),
             up_axis=str(UsdGeom.GetStageUpAxis(self.stage)),

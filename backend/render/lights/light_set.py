@@ -2,8 +2,9 @@
 
 The lights are the rows of one table (see `base`), in the order area lights (rect, disk, sphere: hit by rays that
 pass through them), lights at infinity (distant, dome: seen by rays that leave the scene), point lights, and last
-the emissive triangles as one entry. The kernel calls the scalar functions here; `Light` gives one row the array
-forms that tests use.
+the emissive triangles as one entry. A dome with a lat-long texture reads a second table, the scene's environment
+map (`environment`), which every function here is handed as `env`. The kernel calls the scalar functions here;
+`Light` gives one row the array forms that tests use.
 """
 from __future__ import annotations
 
@@ -14,6 +15,7 @@ from ..jit import njit
 from ..sampling import sample_discrete
 from . import disk, distant, dome, emissive_mesh, planar, rect, sphere
 from .base import CDF_BELOW, DELTA, DISK, DISTANT, DOME, KIND, MESH, PMF, RADIANCE, RECT, ROW, SPHERE, LightSample
+from .environment import EnvironmentMap
 
 
 def light_row(kind: int, to_world: np.ndarray, radiance: np.ndarray, size: np.ndarray, cone=(-1.0, 0.0),
@@ -36,9 +38,9 @@ def light_row(kind: int, to_world: np.ndarray, radiance: np.ndarray, size: np.nd
 class Light:
     """One light: its row (`index`) in a light table, with the array forms of its functions."""
 
-    def __init__(self, row: np.ndarray, power: float = 0.0):
+    def __init__(self, row: np.ndarray, power: float = 0.0, environment: np.ndarray = dome.NO_ENVIRONMENT):
         self.table, self.index = row.reshape(1, ROW), 0
-        self.power = power
+        self.power, self.environment = power, environment
 
     @classmethod
     def of(cls, kind: int, to_world, radiance, size, cone=(-1.0, 0.0), scene_radius: float = 1.0) -> "Light":
@@ -53,7 +55,7 @@ class Light:
         return bool(self.row[DELTA])
 
     def sample(self, p: np.ndarray, u: np.ndarray) -> LightSample:
-        out = _sample_all(self.table, self.index, _f64(p), _f64(u))
+        out = _sample_all(self.table, self.index, self.environment, _f64(p), _f64(u))
         return LightSample(out[:, 0:3], out[:, 3], out[:, 4:7], out[:, 7])
 
     def intersect(self, o: np.ndarray, d: np.ndarray) -> np.ndarray:
@@ -65,8 +67,11 @@ class Light:
     def seen(self, d: np.ndarray) -> np.ndarray:
         return _seen_all(self.table, self.index, _f64(d))
 
-    def pdf_direction(self) -> float:
-        return pdf_direction1(self.table, self.index)
+    def pdf_direction(self, d: np.ndarray) -> np.ndarray:
+        return _pdf_direction_all(self.table, self.index, self.environment, _f64(d))
+
+    def radiance_at_infinity(self, d: np.ndarray) -> np.ndarray:
+        return _radiance_at_infinity_all(self.table, self.index, self.environment, _f64(d))
 
 
 def _f64(a: np.ndarray) -> np.ndarray:
@@ -77,9 +82,16 @@ class LightSet:
     def __init__(self, scene: SceneData, scene_radius: float):
         area, infinite, point = [], [], []
         cones = scene.light_cone if scene.light_cone is not None else np.tile([-1.0, 0.0], (len(scene.light_kind), 1))
+        self.environment = dome.NO_ENVIRONMENT
         for kind, to_world, radiance, size, cone in zip(scene.light_kind, scene.light_to_world, scene.light_radiance,
                                                         scene.light_size, cones):
-            light = Light.of(int(kind), to_world, radiance, size, cone, scene_radius)
+            if kind == DOME and size[0] > 0:  # the dome that shows the scene's environment map
+                environment_map = EnvironmentMap(scene.light_environment * radiance.astype(np.float64),
+                                                 scene.light_environment_to_world)
+                self.environment = environment_map.table
+                light = Light(*dome.textured_row(environment_map, scene_radius), self.environment)
+            else:
+                light = Light.of(int(kind), to_world, radiance, size, cone, scene_radius)
             if kind in (DISTANT, DOME):
                 infinite.append(light)
             elif light.is_delta:
@@ -93,6 +105,8 @@ class LightSet:
             mesh_row = np.zeros(ROW)
             mesh_row[KIND] = MESH
             entries.append(Light(mesh_row, self.mesh.power))
+        for entry in entries:
+            entry.environment = self.environment
         power = np.array([e.power for e in entries], dtype=np.float64)
         total = power.sum()
         pmf = power / total if total > 0 else power
@@ -116,13 +130,13 @@ class LightSet:
     def sample(self, p: np.ndarray, u_select: np.ndarray, u: np.ndarray) -> tuple[LightSample, np.ndarray]:
         """One light sample per point (the density includes the light choice), and a delta mask: the array form."""
         out = _set_sample_all(self.table, self.count, self.cdf, self.mesh.corners, self.mesh.table, self.mesh.cdf,
-                              np.ascontiguousarray(p, np.float64), np.ascontiguousarray(u_select, np.float64),
+                              self.environment, np.ascontiguousarray(p, np.float64), np.ascontiguousarray(u_select, np.float64),
                               np.ascontiguousarray(u, np.float64))
         return LightSample(out[:, 0:3], out[:, 3], out[:, 4:7], out[:, 7]), out[:, 8] > 0
 
 
 @njit
-def sample1(lights, i, px, py, pz, u1, u2):
+def sample1(lights, i, env, px, py, pz, u1, u2):
     """A sample of one analytic light: direction, distance, radiance and its own solid-angle density."""
     kind = lights[i, KIND]
     if kind == RECT:
@@ -133,7 +147,7 @@ def sample1(lights, i, px, py, pz, u1, u2):
         return sphere.sample1(lights, i, px, py, pz, u1, u2)
     if kind == DISTANT:
         return distant.sample1(lights, i, px, py, pz, u1, u2)
-    return dome.sample1(lights, i, px, py, pz, u1, u2)
+    return dome.sample1(lights, i, env, px, py, pz, u1, u2)
 
 
 @njit
@@ -172,14 +186,23 @@ def seen1(lights, i, dx, dy, dz):
 
 
 @njit
-def pdf_direction1(lights, i):
+def pdf_direction1(lights, i, env, dx, dy, dz):
+    """The solid-angle density with which `sample1` would have chosen direction d of a light at infinity."""
     if lights[i, KIND] == DISTANT:
         return distant.pdf_direction1(lights, i)
-    return dome.pdf_direction1(lights, i)
+    return dome.pdf_direction1(lights, i, env, dx, dy, dz)
+
+
+@njit
+def radiance_at_infinity1(lights, i, env, dx, dy, dz):
+    """The radiance a ray leaving the scene in direction d receives from a light at infinity that it sees."""
+    if lights[i, KIND] == DISTANT:
+        return lights[i, RADIANCE], lights[i, RADIANCE + 1], lights[i, RADIANCE + 2]
+    return dome.radiance1(lights, i, env, dx, dy, dz)
 
 
 @njit(inline="always")
-def set_sample1(lights, count, cdf, corners, mesh_table, mesh_cdf, px, py, pz, u_select, u1, u2):
+def set_sample1(lights, count, cdf, corners, mesh_table, mesh_cdf, env, px, py, pz, u_select, u1, u2):
     """A light chosen by power and sampled: direction, distance, radiance, density (choice included), delta."""
     i = 0 if count == 1 else sample_discrete(cdf, u_select)
     p = lights[i, PMF]
@@ -191,25 +214,25 @@ def set_sample1(lights, count, cdf, corners, mesh_table, mesh_cdf, px, py, pz, u
         wx, wy, wz, dist, r, g, b, pdf = emissive_mesh.sample1(corners, mesh_table, mesh_cdf, px, py, pz, u_rest,
                                                                u1, u2)
         return wx, wy, wz, dist, r, g, b, pdf * p, False
-    wx, wy, wz, dist, r, g, b, pdf = sample1(lights, i, px, py, pz, u1, u2)
+    wx, wy, wz, dist, r, g, b, pdf = sample1(lights, i, env, px, py, pz, u1, u2)
     return wx, wy, wz, dist, r, g, b, pdf * p, lights[i, DELTA] > 0.0
 
 
 @njit
-def _sample_all(lights, i, p, u):
+def _sample_all(lights, i, env, p, u):
     out = np.empty((len(p), 8))
     for k in range(len(p)):
         (out[k, 0], out[k, 1], out[k, 2], out[k, 3], out[k, 4], out[k, 5], out[k, 6],
-         out[k, 7]) = sample1(lights, i, p[k, 0], p[k, 1], p[k, 2], u[k, 0], u[k, 1])
+         out[k, 7]) = sample1(lights, i, env, p[k, 0], p[k, 1], p[k, 2], u[k, 0], u[k, 1])
     return out
 
 
 @njit
-def _set_sample_all(table, count, cdf, corners, mesh_table, mesh_cdf, p, u_select, u):
+def _set_sample_all(table, count, cdf, corners, mesh_table, mesh_cdf, env, p, u_select, u):
     out = np.empty((len(p), 9))
     for k in range(len(p)):
         (out[k, 0], out[k, 1], out[k, 2], out[k, 3], out[k, 4], out[k, 5], out[k, 6], out[k, 7],
-         delta) = set_sample1(table, count, cdf, corners, mesh_table, mesh_cdf, p[k, 0], p[k, 1], p[k, 2],
+         delta) = set_sample1(table, count, cdf, corners, mesh_table, mesh_cdf, env, p[k, 0], p[k, 1], p[k, 2],
                               u_select[k], u[k, 0], u[k, 1])
         out[k, 8] = 1.0 if delta else 0.0
     return out
@@ -230,3 +253,16 @@ def _pdf_hit_all(lights, i, o, d, t):
 @njit
 def _seen_all(lights, i, d):
     return np.array([seen1(lights, i, d[k, 0], d[k, 1], d[k, 2]) for k in range(len(d))])
+
+
+@njit
+def _pdf_direction_all(lights, i, env, d):
+    return np.array([pdf_direction1(lights, i, env, d[k, 0], d[k, 1], d[k, 2]) for k in range(len(d))])
+
+
+@njit
+def _radiance_at_infinity_all(lights, i, env, d):
+    out = np.empty((len(d), 3))
+    for k in range(len(d)):
+        out[k, 0], out[k, 1], out[k, 2] = radiance_at_infinity1(lights, i, env, d[k, 0], d[k, 1], d[k, 2])
+    return out
