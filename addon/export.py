@@ -264,9 +264,19 @@ def convert_material(material, warn) -> Surface:
         warn(f"material '{name}': shader node '{shader.name}' ({shader.bl_idname}) is not supported; "
              f"rendered as a grey diffuse surface")
         return Surface(name=name, diffuse=(0.8, 0.8, 0.8), roughness=1.0, specular=(0.0, 0.0, 0.0))
-    if output.inputs.get("Displacement") is not None and _linked_from(output.inputs["Displacement"]) is not None:
-        warn(f"material '{name}': displacement is not supported")
+    for socket, what in (("Displacement", "displacement"), ("Volume", "a volume (its Volume output)")):
+        if output.inputs.get(socket) is not None and _linked_from(output.inputs[socket]) is not None:
+            warn(f"material '{name}': {what} is not supported; rendered without it")
     return converter(shader, name, warn)
+
+
+def _warn_hair(obj, warn) -> None:
+    """Hair particle systems render in Cycles as curves, which Troupe does not trace."""
+    for system in getattr(obj, "particle_systems", ()):
+        settings = system.settings
+        if settings.type == "HAIR" and settings.render_type == "PATH":
+            warn(f"object '{obj.name}': hair (particle system '{system.name}') is not supported; rendered without "
+                 "it")
 
 
 def _corner_normals(mesh) -> np.ndarray:
@@ -446,6 +456,8 @@ def convert_world(world, warn) -> Dome | None:
         color = tuple(world.color)[:3]
     else:
         output = _active_output(tree, "OUTPUT_WORLD")
+        if output is not None and output.inputs.get("Volume") is not None and _linked_from(output.inputs["Volume"]):
+            warn(f"world '{world.name}': a world volume (fog) is not supported; rendered without it")
         background = _linked_from(output.inputs["Surface"]) if output is not None else None
         if background is None:
             return None
@@ -706,6 +718,7 @@ def export_depsgraph(depsgraph) -> Export:
         matrix = np.array(instance.matrix_world, dtype=np.float64)
         name = _instance_name(instance)
         if obj.type in MESH_LIKE:
+            _warn_hair(obj, warn)
             materials = _slot_materials(obj)
             proto = writer.prototype(obj, materials)
             if proto is not None:

@@ -514,3 +514,26 @@ def test_a_scene_with_nothing_to_render_is_a_scene_error():
     add_camera((0, -5, 0), (90, 0, 0))
     with pytest.raises(SceneError, match="no triangles and no lights"):
         load_stage(export().stage, "empty")
+
+
+def test_volumes_and_hair_are_warned_by_name():
+    scene = new_scene()
+    add_camera((0, -5, 0), (90, 0, 0))
+    material = diffuse("Smoky", (0.8, 0.8, 0.8))
+    nodes = material.node_tree.nodes
+    output = next(n for n in nodes if n.bl_idname == "ShaderNodeOutputMaterial")
+    material.node_tree.links.new(nodes.new("ShaderNodeVolumePrincipled").outputs[0], output.inputs["Volume"])
+    bpy.ops.mesh.primitive_cube_add()
+    cube = bpy.context.object
+    cube.data.materials.append(material)
+    cube.modifiers.new("Fur", "PARTICLE_SYSTEM")
+    cube.particle_systems[0].settings.type = "HAIR"
+    world = new_world("Foggy")
+    world_output = next(n for n in world.node_tree.nodes if n.bl_idname == "ShaderNodeOutputWorld")
+    world.node_tree.links.new(world.node_tree.nodes.new("ShaderNodeVolumeScatter").outputs[0],
+                              world_output.inputs["Volume"])
+    scene.world = world
+    warnings = export().warnings
+    assert any("material 'Smoky'" in w and "volume" in w for w in warnings)
+    assert any("world 'Foggy'" in w and "volume" in w for w in warnings)
+    assert any(f"object '{cube.name}'" in w and "hair" in w and "particle system" in w for w in warnings)
