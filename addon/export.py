@@ -78,6 +78,10 @@ class Surface:
     roughness: float = 0.5
     ior: float = 1.5
     specular: tuple[float, float, float] | None = None
+    # Glass: UsdPreviewSurface's opacity below 1 refracts with ior; the colour of the light let through has no
+    # input in the specification and travels as troupe:transmissionColor.
+    opacity: float = 1.0
+    transmission_color: tuple[float, float, float] | None = None
 
 
 @dataclass
@@ -194,11 +198,16 @@ def convert_principled(node, name, warn) -> Surface:
     else:
         f0 = 0.08 * (specular if specular is not None else 0.5)
     surface.ior = _ior_from_f0(f0)
+    transmission = _value(node, name, warn, "Transmission Weight", "Transmission", default=0.0)
+    if transmission > 0.0:
+        # Cycles refracts with the IOR itself (the specular level only scales the reflection of the opaque part)
+        # and tints what passes through by the base colour.
+        surface.opacity, surface.ior = 1.0 - min(transmission, 1.0), ior
+        surface.transmission_color = surface.diffuse
     color = _value(node, name, warn, "Emission Color", "Emission", default=(0.0, 0.0, 0.0))
     strength = _value(node, name, warn, "Emission Strength", default=1.0)
     surface.emission = tuple(c * strength for c in color)
     for label, names, neutral in (
-        ("transmission", ("Transmission Weight", "Transmission"), 0.0),
         ("subsurface", ("Subsurface Weight", "Subsurface"), 0.0),
         ("coat", ("Coat Weight", "Clearcoat"), 0.0),
         ("sheen", ("Sheen Weight", "Sheen"), 0.0),
@@ -223,6 +232,14 @@ def convert_diffuse(node, name, warn) -> Surface:
     return Surface(name=name, diffuse=_value(node, name, warn, "Color"), roughness=1.0, specular=(0.0, 0.0, 0.0))
 
 
+def convert_glass(node, name, warn) -> Surface:
+    """Cycles' Glass BSDF: a dielectric interface of its roughness and IOR, the transmitted light tinted by its
+    colour (Cycles' glass reflects untinted white)."""
+    return Surface(name=name, diffuse=(0.0, 0.0, 0.0), roughness=_value(node, name, warn, "Roughness"),
+                   ior=_value(node, name, warn, "IOR"), specular=(0.0, 0.0, 0.0), opacity=0.0,
+                   transmission_color=_value(node, name, warn, "Color"))
+
+
 def convert_emission(node, name, warn) -> Surface:
     color = _value(node, name, warn, "Color")
     strength = _value(node, name, warn, "Strength")
@@ -233,6 +250,7 @@ def convert_emission(node, name, warn) -> Surface:
 SHADER_CONVERTERS = {
     "ShaderNodeBsdfPrincipled": convert_principled,
     "ShaderNodeBsdfDiffuse": convert_diffuse,
+    "ShaderNodeBsdfGlass": convert_glass,
     "ShaderNodeEmission": convert_emission,
 }
 
@@ -558,6 +576,10 @@ def write_material(stage, path: Sdf.Path, surface: Surface) -> UsdShade.Material
     if surface.specular is not None:
         shader.CreateInput("useSpecularWorkflow", Sdf.ValueTypeNames.Int).Set(1)
         shader.CreateInput("specularColor", Sdf.ValueTypeNames.Color3f).Set(Gf.Vec3f(*surface.specular))
+    if surface.opacity < 1.0:
+        shader.CreateInput("opacity", Sdf.ValueTypeNames.Float).Set(surface.opacity)
+        shader.CreateInput("troupe:transmissionColor", Sdf.ValueTypeNames.Color3f).Set(
+            Gf.Vec3f(*surface.transmission_color))
     material.CreateSurfaceOutput().ConnectToSource(shader.ConnectableAPI(), "surface")
     return material
 

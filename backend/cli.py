@@ -1,7 +1,7 @@
 """The `troupe` command.
 
     troupe render SCENE -o OUT.exr [--spp N] [--actors N] [--resolution WxH] [--max-depth N] [--seed N]
-                  [--sampler sobol|independent]
+                  [--sampler sobol|independent] [--camera PRIM]
                   [--no-steal] [--png OUT.png] [--stats] [--passes] [--backend local|ray|ray://HOST:PORT]
                   [--noise-threshold X] [--min-spp N]
     troupe blender ...        install or manage the Blender add-on (troupe.addon.install)
@@ -81,6 +81,9 @@ def parser() -> argparse.ArgumentParser:
                         help=f"rendering actors, one process each (default: all cores, {os.cpu_count()}; with "
                              f"--backend ray, one per CPU of the cluster)")
     render.add_argument("--resolution", type=_resolution, default=None, help="WxH (default: the scene's own)")
+    render.add_argument("--camera", metavar="PRIM", default=None,
+                        help="the path of the camera prim to render through, e.g. /World/Cam (default: the render "
+                             "settings' camera, else the first camera, else a view framing the whole scene)")
     render.add_argument("--max-depth", type=int, default=6,
                         help="path length as in Mitsuba: 1 emitters only, 2 direct light, -1 unbounded (default 6)")
     render.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
@@ -148,7 +151,7 @@ def _render(args) -> int:
         raise UsageError(str(err)) from None
     path = _scene_path(args.scene)
     try:
-        scene = load_usd(path)
+        scene = load_usd(path, camera=args.camera)
     except SceneError as err:
         raise UsageError(str(err)) from None
     for warning in scene.warnings:

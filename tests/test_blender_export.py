@@ -322,7 +322,7 @@ def test_principled_bsdf_values_and_unsupported_inputs_are_named():
     add_camera((0, -5, 0), (90, 0, 0))
     material = principled("Gold", **{"Base Color": (1.0, 0.8, 0.3, 1.0), "Metallic": 0.9, "Roughness": 0.25,
                                      "Emission Color": (0.5, 1.0, 0.0, 1.0), "Emission Strength": 4.0,
-                                     "IOR": 1.5, "Specular IOR Level": 0.25, "Transmission Weight": 0.5})
+                                     "IOR": 1.5, "Specular IOR Level": 0.25, "Subsurface Weight": 0.5})
     texture = material.node_tree.nodes.new("ShaderNodeTexChecker")
     material.node_tree.links.new(texture.outputs["Color"],
                                  material.node_tree.nodes["Principled BSDF"].inputs["Roughness"])
@@ -335,25 +335,53 @@ def test_principled_bsdf_values_and_unsupported_inputs_are_named():
     # Specular IOR Level 0.25 halves the dielectric reflectance of IOR 1.5 (0.04): an IOR whose F0 is 0.02.
     f0 = ((surface["ior"] - 1) / (surface["ior"] + 1)) ** 2
     assert f0 == pytest.approx(0.02, rel=1e-5)
-    assert any("'Gold'" in w and "transmission" in w for w in result.warnings)
+    assert any("'Gold'" in w and "subsurface" in w for w in result.warnings)
     assert any("'Gold'" in w and "'Roughness'" in w and "Checker Texture" in w for w in result.warnings)
+
+
+def test_transmissive_principled_and_glass_bsdfs_export_as_glass():
+    new_scene()
+    add_camera((0, -5, 0), (90, 0, 0))
+    half = principled("Half", **{"Base Color": (0.9, 0.7, 0.5, 1.0), "Roughness": 0.1, "IOR": 1.33,
+                                 "Transmission Weight": 0.75})
+    mesh_object("A", [(0, 0, 0), (1, 0, 0), (0, 1, 0)], [(0, 1, 2)], half)
+    glass = new_material("Clear")
+    nodes = glass.node_tree.nodes
+    nodes.clear()
+    node = nodes.new("ShaderNodeBsdfGlass")
+    node.inputs["Color"].default_value = (0.2, 0.4, 0.6, 1.0)
+    node.inputs["IOR"].default_value = 1.6
+    node.inputs["Roughness"].default_value = 0.0
+    glass.node_tree.links.new(node.outputs[0], nodes.new("ShaderNodeOutputMaterial").inputs["Surface"])
+    mesh_object("B", [(0, 0, 0), (1, 0, 0), (0, 1, 0)], [(0, 1, 2)], glass)
+    result = export()
+    a = bound_surface(result.stage.GetPrimAtPath("/World/Objects/A/slot0"))
+    b = bound_surface(result.stage.GetPrimAtPath("/World/Objects/B/slot0"))
+    # Cycles refracts with the IOR input and tints what passes by the base colour (the Glass BSDF by its colour).
+    assert a["opacity"] == pytest.approx(0.25) and a["ior"] == pytest.approx(1.33)
+    np.testing.assert_allclose(a["troupe:transmissionColor"], (0.9, 0.7, 0.5), rtol=1e-6)
+    assert b["opacity"] == 0.0 and b["ior"] == pytest.approx(1.6) and b["roughness"] == 0.0
+    np.testing.assert_allclose(b["troupe:transmissionColor"], (0.2, 0.4, 0.6), rtol=1e-6)
+    assert not any("transmission" in w or "Glass BSDF" in w for w in result.warnings)
+    scene = load_stage(result.stage, "glass")
+    assert sorted(scene.transmission.tolist()) == pytest.approx([0.75, 1.0])
 
 
 def test_unsupported_shader_and_world_nodes_are_warned_by_name():
     new_scene()
     add_camera((0, -5, 0), (90, 0, 0))
-    glass = new_material("Window")
-    nodes = glass.node_tree.nodes
+    velvet = new_material("Velvet")
+    nodes = velvet.node_tree.nodes
     nodes.remove(nodes["Principled BSDF"])
-    bsdf = nodes.new("ShaderNodeBsdfGlass")
-    glass.node_tree.links.new(bsdf.outputs[0], nodes["Material Output"].inputs["Surface"])
-    mesh_object("Pane", [(0, 0, 0), (1, 0, 0), (0, 1, 0)], [(0, 1, 2)], glass)
+    bsdf = nodes.new("ShaderNodeBsdfSheen")
+    velvet.node_tree.links.new(bsdf.outputs[0], nodes["Material Output"].inputs["Surface"])
+    mesh_object("Cushion", [(0, 0, 0), (1, 0, 0), (0, 1, 0)], [(0, 1, 2)], velvet)
     world = new_world("Sky")
     sky = world.node_tree.nodes.new("ShaderNodeTexSky")
     world.node_tree.links.new(sky.outputs[0], world.node_tree.nodes["Background"].inputs["Color"])
     bpy.context.scene.world = world
     warnings = export().warnings
-    assert any("'Window'" in w and "ShaderNodeBsdfGlass" in w for w in warnings)
+    assert any("'Velvet'" in w and "ShaderNodeBsdfSheen" in w for w in warnings)
     assert any("'Sky'" in w and "ShaderNodeTexSky" in w for w in warnings)
 
 

@@ -304,11 +304,11 @@ def test_a_scene_with_nothing_to_render_is_a_clear_message():
 def test_warnings_reach_blender_by_name(tmp_path, capfd):
     scene = cornell_box((16, 16))
     troupe_settings(scene, samples=1)
-    glass = bpy.data.materials.new("Glassy")
-    glass.node_tree.nodes["Principled BSDF"].inputs["Transmission Weight"].default_value = 1.0
-    bpy.data.objects["Short"].data.materials[0] = glass
+    skin = bpy.data.materials.new("Skin")
+    skin.node_tree.nodes["Principled BSDF"].inputs["Subsurface Weight"].default_value = 1.0
+    bpy.data.objects["Short"].data.materials[0] = skin
     render_still(scene, tmp_path / "w.exr")
-    assert "Troupe: material 'Glassy': Principled BSDF transmission (1) is not supported" in capfd.readouterr().out
+    assert "Troupe: material 'Skin': Principled BSDF subsurface (1) is not supported" in capfd.readouterr().out
 
 
 # --- brightness against Cycles, per light type ---------------------------------------------------------------------
@@ -385,7 +385,7 @@ def test_mean_brightness_matches_cycles(light, tmp_path):
 
 
 # --- an HDRI world against Cycles ----------------------------------------------------------------------------------
-def _hdri(path) -> None:
+def _hdri(path, sun: bool = True) -> None:
     """A lat-long test sky no two directions confuse: hue by longitude, brightness by latitude, and a small sun."""
     import OpenImageIO as oiio
 
@@ -395,7 +395,8 @@ def _hdri(path) -> None:
     brightness = 0.2 + 0.8 * (1.0 - (rows + 0.5) / height)
     sky = np.stack([1.0 + np.cos(hue), 1.0 + np.cos(hue - 2.1), 1.0 + np.cos(hue + 2.1)], axis=-1)
     sky = (sky * brightness[..., None] * 0.5).astype(np.float32)
-    sky[14:17, 40:43] = 400.0  # above the horizon, a third of the way round
+    if sun:
+        sky[14:17, 40:43] = 400.0  # above the horizon, a third of the way round
     out = oiio.ImageOutput.create(str(path))
     out.open(str(path), oiio.ImageSpec(width, height, 3, "float"))
     out.write_image(sky)
@@ -436,3 +437,53 @@ def test_an_hdri_world_matches_cycles_region_by_region(rotation, tmp_path):
         expected = cycles[region].mean(axis=(0, 1))
         assert expected.max() > 0.05
         assert troupe[region].mean(axis=(0, 1)) == pytest.approx(expected, rel=0.03, abs=0.01), region
+
+
+def _glass(name, roughness):
+    material = bpy.data.materials.new(name)
+    if bpy.app.version < (5, 0, 0):
+        material.use_nodes = True
+    principled = material.node_tree.nodes["Principled BSDF"]
+    principled.distribution = "GGX"  # single scattering, as Troupe's rough glass (not Cycles' multiscatter default)
+    principled.inputs["Base Color"].default_value = (1.0, 1.0, 1.0, 1.0)
+    principled.inputs["Transmission Weight"].default_value = 1.0
+    principled.inputs["Roughness"].default_value = roughness
+    principled.inputs["IOR"].default_value = 1.45
+    return material
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("roughness", [0.0, 0.3], ids=["smooth", "rough"])
+def test_a_glass_ball_under_an_hdri_matches_cycles_region_by_region(roughness, tmp_path):
+    """A glass ball on the white floor under the HDRI of the test above, seen close up: the sky seen through the
+    glass, bent and reflected, in a 4 × 4 grid of regions within 4 % of Cycles' (16 bounces each; Troupe's 16 + 2
+    is its max depth for Cycles' 16 bounces). The sky has no sun here: the floor under the ball is lit through it
+    (a caustic, which both trace by BSDF sampling), and a sun's caustic would be noise in both. 4 %, not 3: the
+    caustic is the noisiest part of both images at 512 spp; a ball that refracts with 1/η instead of η, or misses
+    its Fresnel reflection, is 7–10 per cent off in the regions through it (measured: 1/η for η puts them at 0.93–1.10)."""
+    _hdri(tmp_path / "sky.exr", sun=False)
+    scene = _white_floor_and_ball((64, 48), (0, 0, 1))
+    bpy.data.objects["Sphere"].data.materials[0] = _glass("Glass", roughness)
+    add_camera((0, -4.5, 1.6), (85, 0, 0), lens=35.0)
+    _hdri_world(tmp_path / "sky.exr")
+    scene.render.engine = "CYCLES"
+    scene.cycles.device = "CPU"
+    scene.cycles.samples = 512
+    for bounces in ("max_bounces", "transmission_bounces", "glossy_bounces", "diffuse_bounces"):
+        setattr(scene.cycles, bounces, 16)
+    scene.cycles.transparent_max_bounces = 16
+    scene.cycles.use_denoising = False
+    scene.cycles.use_adaptive_sampling = False
+    scene.cycles.filter_width = 1.0
+    scene.cycles.pixel_filter_type = "BOX"
+    scene.cycles.caustics_reflective = scene.cycles.caustics_refractive = True
+    scene.cycles.blur_glossy = 0.0
+    scene.render.threads_mode = "FIXED"
+    scene.render.threads = 2
+    cycles = render_still(scene, tmp_path / "cycles.exr")
+    troupe_settings(scene, samples=512, bounces=16, seed=1)
+    troupe = render_still(scene, tmp_path / "troupe.exr")
+    regions = [(slice(r * 12, (r + 1) * 12), slice(c * 16, (c + 1) * 16)) for r in range(4) for c in range(4)]
+    worst = max(float(np.max(np.abs(troupe[region].mean(axis=(0, 1)) / cycles[region].mean(axis=(0, 1)) - 1)))
+                for region in regions)
+    assert worst < 0.04, worst

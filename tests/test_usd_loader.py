@@ -294,7 +294,7 @@ def test_unbound_meshes_use_display_color_or_default_grey(tmp_path):
 def test_unsupported_shading_gives_one_warning_each_by_name(tmp_path):
     stage = new_stage(tmp_path)
     material = preview_material(stage, "/W/Looks/Glassy", diffuseColor=(0.5, 0.5, 0.5), opacity=0.5,
-                                clearcoat=1.0)
+                                opacityThreshold=0.5, clearcoat=1.0)
     texture = UsdShade.Shader.Define(stage, "/W/Looks/Glassy/Tex")
     texture.CreateIdAttr("UsdUVTexture")
     texture.CreateOutput("rgb", Sdf.ValueTypeNames.Float3)
@@ -311,7 +311,8 @@ def test_unsupported_shading_gives_one_warning_each_by_name(tmp_path):
     scene = load(stage)
     assert len(scene.warnings) == 4, scene.warnings
     text = "\n".join(scene.warnings)
-    for expected in ("Glassy: diffuseColor is connected to /W/Looks/Glassy/Tex", "Glassy: opacity",
+    for expected in ("Glassy: diffuseColor is connected to /W/Looks/Glassy/Tex",
+                     "Glassy: opacity 0.5 with opacityThreshold 0.5 is a cut-out mask",
                      "Glassy: clearcoat", "/W/Looks/Other: shader /W/Looks/Other/S"):
         assert expected in text
     assert np.allclose(scene.base_color[scene.material_names.index("/W/Looks/Glassy")], 0.5)
@@ -528,13 +529,6 @@ def test_out_of_range_indices_name_the_file_and_prim(tmp_path):
 def test_empty_scene_is_an_error(tmp_path):
     stage = new_stage(tmp_path)
     with pytest.raises(SceneError, match=r"scene\.usda: the scene has no triangles and no lights"):
-        load(stage)
-
-
-def test_missing_camera_is_an_error(tmp_path):
-    stage = new_stage(tmp_path, camera=False)
-    add_quad(stage, "/W/Q")
-    with pytest.raises(SceneError, match=r"no camera in .*scene\.usda"):
         load(stage)
 
 

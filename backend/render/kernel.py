@@ -127,7 +127,8 @@ def trace_unit(scene, scratch, corners, face_normals, vertex_normals, smooth, ma
                     py = corners[prim, 1] + bu * corners[prim, 4] + bv * corners[prim, 7]
                     pz = corners[prim, 2] + bu * corners[prim, 5] + bv * corners[prim, 8]
                     gx, gy, gz = face_normals[prim, 0], face_normals[prim, 1], face_normals[prim, 2]
-                    if dx * gx + dy * gy + dz * gz >= 0.0:  # towards the incoming ray
+                    entering = dx * gx + dy * gy + dz * gz < 0.0  # from the front: into the medium of a glass
+                    if not entering:  # towards the incoming ray
                         gx, gy, gz = -gx, -gy, -gz
                     sx, sy, sz = gx, gy, gz
                     if smooth[prim]:
@@ -146,6 +147,16 @@ def trace_unit(scene, scratch, corners, face_normals, vertex_normals, smooth, ma
                     woy = -(dx * cx + dy * cy + dz * cz)
                     woz = -(dx * sx + dy * sy + dz * sz)
                     m = material_ids[prim]
+                    eta = surface.crossing_eta1(materials, m, entering)
+                    glass = materials[m, surface.GLASS] > 0.0
+                    if glass and woz <= 0.0:
+                        # Seen past the interpolated normal's horizon (a tessellated silhouette), the side a
+                        # glass is entered from is the facet's: shade with the facet's own normal.
+                        sx, sy, sz = gx, gy, gz
+                        tx, ty, tz, cx, cy, cz = basis(sx, sy, sz)
+                        wox = -(dx * tx + dy * ty + dz * tz)
+                        woy = -(dx * cx + dy * cy + dz * cz)
+                        woz = -(dx * sx + dy * sy + dz * sz)
                     qx, qy, qz = px + gx * epsilon, py + gy * epsilon, pz + gz * epsilon
                     if depth == 0:
                         if features:
@@ -164,21 +175,26 @@ def trace_unit(scene, scratch, corners, face_normals, vertex_normals, smooth, ma
                         wx, wy, wz, dist, rr, rg, rb, light_pdf, delta = light_set.set_sample1(
                             lights, light_count, light_cdf, mesh_corners, mesh_table, mesh_cdf, environment, qx, qy, qz,
                             u_select, v1, v2)
-                        if light_pdf > 0.0 and wx * gx + wy * gy + wz * gz > 0.0 and max(rr, max(rg, rb)) > 0.0:
+                        side = wx * gx + wy * gy + wz * gz  # a glass also lets light through from behind
+                        if light_pdf > 0.0 and (side > 0.0 or (glass and side < 0.0)) and \
+                                max(rr, max(rg, rb)) > 0.0:
                             wix = wx * tx + wy * ty + wz * tz
                             wiy = wx * cx + wy * cy + wz * cz
                             wiz = wx * sx + wy * sy + wz * sz
-                            fr, fg, fb = surface.eval1(materials, m, wox, woy, woz, wix, wiy, wiz)
-                            if max(fr, max(fg, fb)) > 0.0:
+                            fr, fg, fb = surface.scatter_eval1(materials, m, eta, wox, woy, woz, wix, wiy, wiz)
+                            if max(fr, max(fg, fb)) > 0.0 and (wiz > 0.0) == (side > 0.0):
                                 shadow_max = dist * (1.0 - 1e-6) - 2.0 * epsilon
                                 if not shadow_max < FAR:  # also for inf and NaN
                                     shadow_max = FAR
                                 shadow_rays += 1
-                                if not occluded(scene, scratch, qx, qy, qz, wx, wy, wz, 0.0, shadow_max):
+                                sox, soy, soz = qx, qy, qz
+                                if side < 0.0:
+                                    sox, soy, soz = px - gx * epsilon, py - gy * epsilon, pz - gz * epsilon
+                                if not occluded(scene, scratch, sox, soy, soz, wx, wy, wz, 0.0, shadow_max):
                                     weight = 1.0
                                     if strategy != LIGHT_ONLY and not delta:
-                                        weight = power_heuristic(light_pdf, surface.pdf1(
-                                            materials, m, wox, woy, woz, wix, wiy, wiz))
+                                        weight = power_heuristic(light_pdf, surface.scatter_pdf1(
+                                            materials, m, eta, wox, woy, woz, wix, wiy, wiz))
                                     scale = weight / light_pdf
                                     lr += br * fr * rr * scale
                                     lg += bg * fg * rg * scale
@@ -187,15 +203,25 @@ def trace_unit(scene, scratch, corners, face_normals, vertex_normals, smooth, ma
                     # ---- BSDF sampling ----
                     u_lobe = draw1(sampler, key0, key1, dim + LOBE) if any_specular else 1.0
                     v1, v2 = draw2(sampler, key0, key1, dim + DIRECTION)
-                    wix, wiy, wiz = surface.sample1(materials, m, wox, woy, woz, u_lobe, v1, v2)
-                    fr, fg, fb = surface.eval1(materials, m, wox, woy, woz, wix, wiy, wiz)
-                    bsdf_pdf = surface.pdf1(materials, m, wox, woy, woz, wix, wiy, wiz)
+                    wix, wiy, wiz, fr, fg, fb, bsdf_pdf, specular_delta = surface.scatter_sample1(
+                        materials, m, eta, wox, woy, woz, u_lobe, v1, v2)
                     dx = wix * tx + wiy * cx + wiz * sx
                     dy = wix * ty + wiy * cy + wiz * sy
                     dz = wix * tz + wiy * cz + wiz * sz
-                    if not (bsdf_pdf > 0.0 and dx * gx + dy * gy + dz * gz > 0.0):
+                    side = dx * gx + dy * gy + dz * gz
+                    if glass and (wiz > 0.0) != (side > 0.0):
+                        # The interpolated normal and the facet disagree (a tessellated silhouette): a reflection
+                        # that would enter the glass, or a refraction that would not, is mirrored in the facet's
+                        # plane onto the side it was meant for, rather than lost or trapped inside.
+                        dx, dy, dz = dx - 2.0 * side * gx, dy - 2.0 * side * gy, dz - 2.0 * side * gz
+                        side = -side
+                    if not (bsdf_pdf > 0.0 and (side > 0.0 or (glass and side < 0.0))):
                         break
                     br, bg, bb = br * fr / bsdf_pdf, bg * fg / bsdf_pdf, bb * fb / bsdf_pdf
+                    if specular_delta:
+                        bsdf_pdf = 0.0  # no light sample finds this direction: what it hits counts in full
+                    if side < 0.0:
+                        qx, qy, qz = px - gx * epsilon, py - gy * epsilon, pz - gz * epsilon
                     depth += 1
 
                     # ---- Russian roulette ----

@@ -76,7 +76,8 @@ class PathTracer:
         self.camera = CameraRays(scene.camera, settings.width, settings.height)
         used = np.zeros(len(self.materials), bool)
         used[np.unique(self.material_ids)] = True
-        any_specular = bool((self.materials[used, surface.P_SPECULAR] > 0).any())
+        any_specular = bool((self.materials[used, surface.P_SPECULAR] > 0).any()
+                            or (self.materials[used, surface.GLASS] > 0).any())
         self.options = np.array([settings.width, settings.seed, 0, SAMPLERS[settings.sampler], settings.max_depth,
                                  STRATEGIES[strategy], settings.features, any_specular,
                                  bool(self.lights) and strategy != "bsdf"], np.int64)

@@ -67,6 +67,12 @@ class SceneData:
     # map's frame to the world. None when no dome has a texture.
     light_environment: np.ndarray | None = None
     light_environment_to_world: np.ndarray | None = None
+    # Glass, per material (None: no material transmits): the transmission weight (1 − UsdPreviewSurface opacity;
+    # the rest of the material is the opaque lobes), the index of refraction it refracts with, and the colour of
+    # the light it lets through (troupe:transmissionColor; Blender's Base Color of a transmissive Principled).
+    transmission: np.ndarray | None = None  # (M,) float32 in [0, 1]
+    ior: np.ndarray | None = None  # (M,) float32
+    transmission_color: np.ndarray | None = None  # (M, 3) float32
     meters_per_unit: float = 0.01
     up_axis: str = "Y"
     material_names: list[str] = field(default_factory=list)

@@ -15,7 +15,9 @@ one is):
   UsdPreviewSurface with its fallbacks (roughness 0.5, ior 1.5) and `primvars:displayColor` (constant, or the
   mean of a varying one, with a warning) or, without one, the UsdPreviewSurface fallback grey 0.18. Textures, opacity
   < 1, clearcoat, displacement and other shader ids give one warning each, by material and input, and the input's
-  own value is used.
+  own value is used. A material whose surface is another shader (a MaterialX network, through outputs:surface or
+  only outputs:mtlx:surface, or any other shader id) gives one warning naming it and the shader id, and each prim
+  bound to it is rendered with its displayColor as if it had no material.
 * Lights: radiance = color x intensity x 2^exposure (x the blackbody colour of colorTemperature, normalised to white
   at 6500 K, when enableColorTemperature is set). `inputs:normalize` divides by the world-space emitting area (rect
   w*h, disk pi r^2, sphere 4 pi r^2). `light_to_world` is orthonormal (rotation and translation; it keeps a mirror),
@@ -25,15 +27,17 @@ one is):
   irradiance normal to it: intensity itself when normalized (or at angle 0), else what a surface facing it receives
   from a disk of that radiance, pi sin^2(angle/2) x radiance; its size is the half angle in radians. A DomeLight
   stores its constant radiance; a texture file is warned about and its colour used.
-* Camera: the stage's render settings camera, else the first UsdGeom.Camera. Focal length and apertures are in
-  tenths of a scene unit (UsdGeomCamera), so the lens radius is focalLength * 0.1 / (2 fStop) scene units; fStop 0
-  is a pinhole. A uniform scale in the camera's transform scales near/far, focus distance and lens radius, and
+* Camera: the one the caller names (`camera=`, `troupe render --camera PRIM`), else the stage's render settings
+  camera, else the first UsdGeom.Camera, else (with a warning) a free camera that frames the stage's bounds as
+  usdview does when it opens a stage without a camera (`_StageReader._free_camera`). Focal length and apertures
+  are in tenths of a scene unit (UsdGeomCamera), so the lens radius is focalLength * 0.1 / (2 fStop) scene units;
+  fStop 0 is a pinhole. A uniform scale in the camera's transform scales near/far, focus distance and lens radius, and
   `to_world` is made orthonormal. Resolution: the RenderSettings' authored resolution, else 640 wide at the
   aperture's aspect.
 * Invisible prims and the guide and proxy purposes are skipped. Other unsupported prims give one warning each.
 
-Errors that would make an image wrong rather than merely incomplete (out-of-range indices, no camera, nothing to
-render) raise `SceneError`, which names the file and the prim.
+Errors that would make an image wrong rather than merely incomplete (out-of-range indices, a named camera that is
+not one, nothing to render) raise `SceneError`, which names the file and the prim.
 """
 from __future__ import annotations
 
@@ -49,6 +53,10 @@ from .scene_data import DISK, DISTANT, DOME, RECT, SPHERE, Camera, SceneData
 log = logging.getLogger(__name__)
 
 DEFAULT_WIDTH = 640
+_FALLBACK_APERTURE = (20.955, 15.2908)  # UsdGeomCamera's horizontal and vertical aperture fallbacks, in mm
+# usdview's free camera (pxr/usdImaging/usdviewq/freeCamera.py and stageView.py): vertical field of view in
+# degrees, the ratio of the view to the framed bounds, and its default clipping range.
+_FREE_CAMERA_FOV, _FRAME_FIT, _FREE_CAMERA_NEAR, _FREE_CAMERA_FAR = 60.0, 1.1, 1.0, 2e6
 # Prim types that carry no geometry of their own (or are read through another prim) and need no warning.
 _STRUCTURAL_TYPES = {
     "", "Xform", "Scope", "Mesh", "PointInstancer", "Camera", "GeomSubset", "Material", "Shader", "NodeGraph",
@@ -65,34 +73,40 @@ _PREVIEW_FALLBACKS = {
     "specularColor": (0.0, 0.0, 0.0), "metallic": 0.0, "roughness": 0.5, "clearcoat": 0.0,
     "clearcoatRoughness": 0.01, "opacity": 1.0, "opacityThreshold": 0.0, "ior": 1.5, "normal": (0.0, 0.0, 1.0),
     "displacement": 0.0, "occlusion": 1.0,
+    # Not in the specification: the colour of the light a glass (opacity below 1) lets through.
+    "troupe:transmissionColor": (1.0, 1.0, 1.0),
 }
 # Inputs that change nothing while they hold their fallback; any other value is unsupported and warned about.
 # The rest are either rendered or rightly ignored by a path tracer: occlusion is a rasteriser's hint, and
 # clearcoatRoughness and opacityThreshold only act through clearcoat and opacity.
-_INERT_AT_FALLBACK = {"clearcoat", "opacity", "displacement", "normal"}
+_INERT_AT_FALLBACK = {"clearcoat", "displacement", "normal"}
 
 
 class SceneError(ValueError):
     """A scene that cannot be rendered correctly; the message names the file and, where there is one, the prim."""
 
 
-def load_usd(path: str | Path) -> SceneData:
-    """Open a .usda/.usdc/.usdz file and convert it; raises `SceneError` naming the file."""
+def load_usd(path: str | Path, camera: str | None = None) -> SceneData:
+    """Open a .usda/.usdc/.usdz file, payloads loaded, and convert it; raises `SceneError` naming the file.
+
+    `camera` is the path of the UsdGeom.Camera to render through; without it the render settings' camera, else the
+    first camera, else a free camera framing the stage's bounds (see `_StageReader._camera`)."""
     path = Path(path)
     if not path.is_file():
         raise SceneError(f"{path}: no such file")
     try:
-        stage = Usd.Stage.Open(str(path))
+        stage = Usd.Stage.Open(str(path), Usd.Stage.LoadAll)  # payloads too
     except Exception as exc:  # pxr raises Tf.ErrorException with the parser's message
         raise SceneError(f"{path}: cannot be read as USD: {exc}") from exc
     if stage is None:
         raise SceneError(f"{path}: cannot be read as USD")
-    return load_stage(stage, str(path))
+    return load_stage(stage, str(path), camera=camera)
 
 
-def load_stage(stage: Usd.Stage, name: str) -> SceneData:
-    """Convert an open stage (for example one built in memory by the Blender add-on); `name` is used in messages."""
-    return _StageReader(stage, name).read()
+def load_stage(stage: Usd.Stage, name: str, camera: str | None = None) -> SceneData:
+    """Convert an open stage (for example one built in memory by the Blender add-on); `name` is used in messages,
+    `camera` is as for `load_usd`."""
+    return _StageReader(stage, name, camera=camera).read()
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -108,16 +122,17 @@ class _MeshGeometry:
 
 
 class _StageReader:
-    def __init__(self, stage: Usd.Stage, name: str):
+    def __init__(self, stage: Usd.Stage, name: str, camera: str | None = None):
         self.stage = stage
         self.name = name
+        self.camera_path = camera  # a camera prim's path that overrides the usual choice
         self.time = stage.GetStartTimeCode() if stage.HasAuthoredTimeCodeRange() else Usd.TimeCode.Default()
         self.xforms = UsdGeom.XformCache(self.time)
         self.warnings: list[str] = []
         self.geometry_cache: dict[Sdf.Path, _MeshGeometry] = {}
         self.materials: list[dict] = []
         self.material_names: list[str] = []
-        self.material_rows: dict[object, int] = {}
+        self.material_rows: dict[object, int | None] = {}  # None: a material that is not a UsdPreviewSurface
         self.tri_chunks, self.normal_chunks, self.material_chunks, self.sided_chunks = [], [], [], []
         self.lights: list[tuple[int, np.ndarray, np.ndarray, tuple[float, float]]] = []
         self.cones: list[tuple[float, float]] = []
@@ -355,8 +370,15 @@ class _StageReader:
         if material:
             key = material.GetPath()
             if key not in self.material_rows:
-                self.material_rows[key] = self._add_material(str(key), self._preview_surface(material))
-            return self.material_rows[key]
+                other = self._other_surface(material)
+                if other:  # one warning per material; each prim that uses it gets its own displayColor
+                    self.warn(f"{key}: {other}, not UsdPreviewSurface (not supported); the prim's displayColor "
+                              "(else the default grey) is used")
+                    self.material_rows[key] = None
+                else:
+                    self.material_rows[key] = self._add_material(str(key), self._preview_surface(material))
+            if self.material_rows[key] is not None:
+                return self.material_rows[key]
         color = self._display_color(prim)
         key = ("displayColor", color)
         if key not in self.material_rows:
@@ -364,6 +386,28 @@ class _StageReader:
             name = "default" if color == _PREVIEW_FALLBACKS["diffuseColor"] else f"displayColor{color}"
             self.material_rows[key] = self._add_material(name, values)
         return self.material_rows[key]
+
+    def _other_surface(self, material: UsdShade.Material) -> str | None:
+        """What the material's surface is when it is not a UsdPreviewSurface (a MaterialX standard_surface, another
+        shader id, or only a render context's output such as outputs:mtlx:surface); None for a UsdPreviewSurface
+        and for no surface at all (which `_preview_surface` handles)."""
+        shader = material.ComputeSurfaceSource()[0]  # the universal outputs:surface
+        through = ""
+        if not shader:
+            for output in material.GetSurfaceOutputs():  # outputs:<context>:surface
+                context = output.GetBaseName().rpartition(":")[0]
+                shader = _surface_source(material, context) if context else None
+                if shader:
+                    through = f" (through outputs:{output.GetBaseName()})"
+                    break
+        if not shader:
+            return None
+        shader_id = shader.GetShaderId()
+        if shader_id == "UsdPreviewSurface":
+            return None
+        described = (f"has id {shader_id!r}" if shader_id
+                     else f"has no id (implementation source {shader.GetImplementationSource()!r})")
+        return f"shader {shader.GetPath()} {described}{through}"
 
     def _display_color(self, prim: Usd.Prim) -> tuple[float, float, float]:
         primvar = UsdGeom.PrimvarsAPI(prim).GetPrimvar("displayColor")
@@ -408,6 +452,10 @@ class _StageReader:
                               f"{_PREVIEW_FALLBACKS[input_name]}")
                 continue
             values[input_name] = value
+        if values["opacity"] < 1.0 and values["opacityThreshold"] > 0.0:
+            self.warn(f"{name}: opacity {values['opacity']:g} with opacityThreshold {values['opacityThreshold']:g} "
+                      "is a cut-out mask, which is not supported; rendered opaque")
+            values["opacity"] = 1.0
         return values
 
     def _input_value(self, material_name, shader_input: UsdShade.Input):
@@ -536,7 +584,9 @@ class _StageReader:
         if not settings and self.settings:
             settings = UsdRender.Settings(self.settings[0])
         prim = None
-        if settings:
+        if self.camera_path is not None:
+            prim = self._named_camera(self.camera_path)
+        elif settings:
             targets = settings.GetCameraRel().GetForwardedTargets()
             if targets:
                 prim = self.stage.GetPrimAtPath(targets[0])
@@ -544,7 +594,7 @@ class _StageReader:
                     raise SceneError(f"{self.name}: {settings.GetPath()}: camera {targets[0]} is not a Camera")
         if prim is None:
             if not self.cameras:
-                raise SceneError(f"no camera in {self.name}")
+                return self._free_camera(settings)
             prim = self.cameras[0]
         camera = UsdGeom.Camera(prim)
         path = prim.GetPath()
@@ -553,8 +603,8 @@ class _StageReader:
             self.warn(f"{path}: {camera.GetProjectionAttr().Get(t)} projection is not supported; rendered as "
                       "perspective")
         focal = _get(camera.GetFocalLengthAttr(), t, 50.0)
-        h_ap = _get(camera.GetHorizontalApertureAttr(), t, 20.955)
-        v_ap = _get(camera.GetVerticalApertureAttr(), t, 15.2908)
+        h_ap = _get(camera.GetHorizontalApertureAttr(), t, _FALLBACK_APERTURE[0])
+        v_ap = _get(camera.GetVerticalApertureAttr(), t, _FALLBACK_APERTURE[1])
         if not (focal > 0 and h_ap > 0 and v_ap > 0):
             raise SceneError(f"{self.name}: {path}: focalLength and apertures must be positive")
         rigid, axis_scale = _orthonormal(self._world(prim))
@@ -570,14 +620,6 @@ class _StageReader:
         if lens_radius > 0 and focus <= 0:
             self.warn(f"{path}: fStop > 0 without a focusDistance; rendered as a pinhole")
             lens_radius = 0.0
-        resolution = (DEFAULT_WIDTH, max(1, round(DEFAULT_WIDTH * v_ap / h_ap)))
-        if settings and settings.GetResolutionAttr().HasAuthoredValue():
-            width, height = settings.GetResolutionAttr().Get(t)
-            if width > 0 and height > 0:
-                resolution = (int(width), int(height))
-            pixel_aspect = settings.GetPixelAspectRatioAttr().Get(t)
-            if pixel_aspect is not None and abs(pixel_aspect - 1.0) > 1e-6:
-                self.warn(f"{settings.GetPath()}: pixelAspectRatio {pixel_aspect} is not supported; square pixels")
         return Camera(
             to_world=rigid.T.copy(),  # row-vector USD matrix -> column-vector convention
             tan_half_x=h_ap / (2.0 * focal), tan_half_y=v_ap / (2.0 * focal),
@@ -585,7 +627,94 @@ class _StageReader:
             shift_y=_get(camera.GetVerticalApertureOffsetAttr(), t, 0.0) / focal,
             near=float(near) * scale, far=float(far) * scale,
             lens_radius=lens_radius * scale, focus_distance=(focus if focus > 0 else 1.0) * scale,
-            resolution=resolution,
+            resolution=self._resolution(settings, h_ap / v_ap),
+        )
+
+    def _resolution(self, settings, aspect: float) -> tuple[int, int]:
+        """The RenderSettings' authored resolution, else DEFAULT_WIDTH wide at the aperture's aspect (width/height)."""
+        resolution = (DEFAULT_WIDTH, max(1, round(DEFAULT_WIDTH / aspect)))
+        if settings and settings.GetResolutionAttr().HasAuthoredValue():
+            width, height = settings.GetResolutionAttr().Get(self.time)
+            if width > 0 and height > 0:
+                resolution = (int(width), int(height))
+            pixel_aspect = settings.GetPixelAspectRatioAttr().Get(self.time)
+            if pixel_aspect is not None and abs(pixel_aspect - 1.0) > 1e-6:
+                self.warn(f"{settings.GetPath()}: pixelAspectRatio {pixel_aspect} is not supported; square pixels")
+        return resolution
+
+    def _named_camera(self, text: str) -> Usd.Prim:
+        """The camera prim the caller named (`camera=`, `troupe render --camera`); the error lists the cameras."""
+        prim = None
+        if Sdf.Path.IsValidPathString(text):
+            prim = self.stage.GetPrimAtPath(Sdf.Path(text).MakeAbsolutePath(Sdf.Path.absoluteRootPath))
+            if prim and prim.IsA(UsdGeom.Camera):
+                return prim
+        what = (f"a {prim.GetTypeName() or 'typeless prim'}, not a Camera" if prim
+                else "not a prim of the stage" if Sdf.Path.IsValidPathString(text) else "not a prim path")
+        cameras = [str(p.GetPath()) for p in Usd.PrimRange.Stage(self.stage, Usd.TraverseInstanceProxies())
+                   if p.IsA(UsdGeom.Camera)]
+        listed = f"its cameras are {', '.join(cameras)}" if cameras else "it has no cameras"
+        raise SceneError(f"{self.name}: camera {text!r} is {what}; {listed}")
+
+    def _free_camera(self, settings) -> Camera:
+        """A stage without a camera: frame its bounds as usdview does when it opens such a stage.
+
+        usdview (OpenUSD pxr/usdImaging/usdviewq/freeCamera.py, FreeCamera.frameSelection, called by stageView.py's
+        resetCam with frameFit 1.1; the free camera's field of view is viewSettingsDataModel.py's freeCameraFOV, 60
+        degrees vertical, kept vertical when the window's aspect differs) looks at the centre of the world bounds
+        from along +Z on a Y-up stage and from along -Y (Z up) on a Z-up one, at the distance
+        (largest side of the bounds) x frameFit / 2 / atan(radians(fov / 2)); the atan is usdview's own. An empty
+        stage bound is replaced by the box -10..10. Two differences, both because this is an offline render with
+        no viewer to zoom out in: usdview's clause that moves a small scene's camera out past its fixed near plane
+        of 1 is left out (the near plane here is put in front of the bounds instead), and where the bounds are deep
+        enough for a corner to leave the view (a cube's front face does, in usdview) the camera backs off until
+        every corner of the bounds is inside the view with the same 10% margin.
+        """
+        purposes = [UsdGeom.Tokens.default_, UsdGeom.Tokens.render]
+        aligned = UsdGeom.BBoxCache(self.time, purposes).ComputeWorldBound(self.stage.GetPseudoRoot()) \
+            .ComputeAlignedRange()
+        lo, hi = np.array(aligned.GetMin(), np.float64), np.array(aligned.GetMax(), np.float64)
+        source = "the bounds of its prims (UsdGeom.BBoxCache, purposes default and render)"
+        if aligned.IsEmpty() or not (np.isfinite(lo).all() and np.isfinite(hi).all()):
+            if self.tri_chunks:  # geometry that BBoxCache cannot bound (it should not happen): the triangles' box
+                points = np.concatenate(self.tri_chunks).reshape(-1, 3).astype(np.float64)
+                lo, hi = points.min(axis=0), points.max(axis=0)
+                source = "the bounds of its triangles"
+            elif self.lights:
+                lo, hi = np.full(3, -10.0), np.full(3, 10.0)
+                source = "usdview's default box for a stage without bounds (its lights have none)"
+            else:
+                raise SceneError(f"{self.name}: no camera, and nothing to frame: the scene has no triangles and no "
+                                 "lights")
+        centre = (lo + hi) / 2.0  # BBox3d.ComputeCentroid, which usdview uses: the middle of the aligned range too
+        if not (hi > lo).any():  # a single point: usdview frames nothing; the default box's size around it
+            lo, hi = centre - 10.0, centre + 10.0
+        z_up = UsdGeom.GetStageUpAxis(self.stage) == UsdGeom.Tokens.z
+        right = np.array([1.0, 0.0, 0.0])
+        up, back = (np.array([0.0, 0.0, 1.0]), np.array([0.0, -1.0, 0.0])) if z_up else \
+            (np.array([0.0, 1.0, 0.0]), np.array([0.0, 0.0, 1.0]))
+        tan_y = math.tan(math.radians(_FREE_CAMERA_FOV / 2.0))
+        aspect = _FALLBACK_APERTURE[0] / _FALLBACK_APERTURE[1]  # the loader's UsdGeomCamera fallback apertures
+        tan_x = tan_y * aspect
+        size = float((hi - lo).max())
+        distance = size * _FRAME_FIT * 0.5 / math.atan(math.radians(_FREE_CAMERA_FOV / 2.0))
+        corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+        corners -= centre
+        depth_offset = corners @ back  # how much nearer the camera each corner is than the centre
+        lateral = np.maximum(np.abs(corners @ right) / tan_x, np.abs(corners @ up) / tan_y)
+        distance = max(distance, float((depth_offset + _FRAME_FIT * lateral).max()))
+        nearest = distance - float(depth_offset.max())
+        to_world = np.eye(4)
+        to_world[:3, 0], to_world[:3, 1], to_world[:3, 2] = right, up, back
+        to_world[:3, 3] = centre + distance * back
+        self.warn(f"no camera in the stage: framed {source}, {_vec(lo)} to {_vec(hi)}, from "
+                  f"{'-Y' if z_up else '+Z'} as usdview's free camera does ({_FREE_CAMERA_FOV:g} degrees vertical "
+                  "field of view); --camera PRIM picks a camera")
+        return Camera(
+            to_world=to_world, tan_half_x=tan_x, tan_half_y=tan_y,
+            near=min(_FREE_CAMERA_NEAR, 0.5 * nearest) if nearest > 0 else 1e-3 * distance,
+            far=max(_FREE_CAMERA_FAR, 2.0 * (distance + float(np.linalg.norm(hi - lo)))),
+            focus_distance=distance, resolution=self._resolution(settings, aspect),
         )
 
     # --- output --------------------------------------------------------------------------------------------------
@@ -608,10 +737,17 @@ class _StageReader:
         f0 = np.where(specular_workflow[:, None], [_rgb(m["specularColor"]) for m in rows] or np.zeros((0, 3)),
                       dielectric[:, None]).astype(np.float32).reshape(-1, 3)
         roughness = np.array([float(m["roughness"]) for m in rows], np.float32)
+        # Opacity below 1 (without a cut-out threshold) is glass of that transmission weight.
+        transmission = np.clip([1.0 - float(m["opacity"]) for m in rows], 0.0, 1.0).astype(np.float32)
+        glass = bool(transmission.any())
         return SceneData(
             triangles=triangles, normals=normals, material_ids=material_ids, double_sided=double_sided,
             base_color=_clean(base, 1.0), emission=_clean(emission, None), metallic=_clean(metallic, 1.0),
             roughness=_clean(roughness, 1.0), specular_f0=_clean(f0, 1.0),
+            transmission=transmission if glass else None,
+            ior=np.maximum(ior, 1.0).astype(np.float32) if glass else None,
+            transmission_color=_clean(np.array([_rgb(m["troupe:transmissionColor"]) for m in rows], np.float32)
+                                      .reshape(-1, 3), 1.0) if glass else None,
             light_kind=np.array([k for k, *_ in self.lights], np.int32),
             light_to_world=np.array([m.T for _, m, *_ in self.lights], np.float64).reshape(-1, 4, 4),
             light_radiance=np.array([r for _, _, r, _ in self.lights], np.float32).reshape(-1, 3),
@@ -629,6 +765,19 @@ class _StageReader:
 
 
 # ---------------------------------------------------------------------------------------------------------------
+def _surface_source(material: UsdShade.Material, context: str):
+    """The shader behind the material's surface output for one render context (pxr's signature takes one token or,
+    in some releases, a list of them)."""
+    try:
+        return material.ComputeSurfaceSource(context)[0]
+    except TypeError:  # Boost.Python.ArgumentError
+        return material.ComputeSurfaceSource([context])[0]
+
+
+def _vec(values) -> str:
+    return "(" + ", ".join(f"{float(v):.4g}" for v in values) + ")"
+
+
 def _get(attr: Usd.Attribute, time, fallback):
     value = attr.Get(time) if attr else None
     return fallback if value is None else _plain(value)

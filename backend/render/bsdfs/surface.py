@@ -7,8 +7,16 @@ normalised so that its directional albedo is exactly ρ (1 − F(cosθo)); the c
 exceeds F(cosθo), so the two lobes never reflect more than arrives, at any angle. A coat with F0 = 0 is no coat:
 with specularColor 0 and metallic 0 the surface is exactly Lambertian (Mitsuba's `diffuse`).
 
-A material is one row of the table that `material_table` builds (DIFFUSE, COAT_F0, F0, ALPHA, P_SPECULAR); the
-scalar functions take the table and a row index and are what the kernel calls, the array forms loop over them.
+Glass: UsdPreviewSurface's opacity below 1 (with opacityThreshold 0) refracts with its ior. A material with
+transmission weight w = 1 − opacity is the mixture (1 − w) · (the two lobes above) + w · a dielectric interface
+(`dielectric`: smooth below ggx.MIN_ALPHA, else rough GGX with the material's alpha), whose transmitted light the
+tint colours. The `scatter*1` functions are that mixture, for a path that crosses the surface into the medium or
+out of it (eta is the relative index of that crossing); an opaque material (w = 0) takes the same path through
+them as without glass.
+
+A material is one row of the table that `material_table` builds (DIFFUSE, COAT_F0, F0, ALPHA, P_SPECULAR, GLASS,
+ETA, TINT); the scalar functions take the table and a row index and are what the kernel calls, the array forms
+loop over them.
 """
 from __future__ import annotations
 
@@ -16,11 +24,11 @@ import numpy as np
 
 from ..jit import njit
 from ..sampling import luminance
-from . import ggx, lambert
+from . import dielectric, ggx, lambert
 
 # Columns of a material row.
-DIFFUSE, COAT_F0, F0, ALPHA, P_SPECULAR = 0, 3, 6, 9, 10
-ROW = 11
+DIFFUSE, COAT_F0, F0, ALPHA, P_SPECULAR, GLASS, ETA, TINT = 0, 3, 6, 9, 10, 11, 12, 13
+ROW = 16
 
 
 def material_table(scene) -> np.ndarray:
@@ -36,8 +44,14 @@ def material_table(scene) -> np.ndarray:
     w_spec = luminance(f0)
     w_total = w_spec + luminance(diffuse * (1.0 - dielectric_f0))
     p_specular = np.where(w_total > 0, w_spec / np.where(w_total > 0, w_total, 1.0), 0.0)
-    return np.ascontiguousarray(np.concatenate([diffuse, dielectric_f0, f0, alpha[:, None], p_specular[:, None]],
-                                               axis=1))
+    count = len(base)
+    # A scene's materials without glass may not name its arrays at all (a test's plain namespace of materials).
+    transmission, ior, tint = (getattr(scene, n, None) for n in ("transmission", "ior", "transmission_color"))
+    glass = np.zeros(count) if transmission is None else transmission.astype(np.float64)
+    eta = np.full(count, 1.5) if ior is None else ior.astype(np.float64)
+    tint = np.ones((count, 3)) if tint is None else tint.astype(np.float64)
+    return np.ascontiguousarray(np.concatenate([diffuse, dielectric_f0, f0, alpha[:, None], p_specular[:, None],
+                                                glass[:, None], eta[:, None], tint], axis=1))
 
 
 @njit(inline="always")
@@ -84,6 +98,74 @@ def sample1(table, m, wox, woy, woz, u_lobe, u1, u2):
     if u_lobe < table[m, P_SPECULAR]:
         return ggx.sample1(table[m, ALPHA], wox, woy, woz, u1, u2)
     return lambert.sample1(u1, u2)
+
+
+@njit(inline="always")
+def crossing_eta1(table, m, entering):
+    """The relative index of refraction of a path that enters the material's medium (or leaves it)."""
+    return table[m, ETA] if entering else 1.0 / table[m, ETA]
+
+
+@njit(inline="always")
+def _smooth_glass1(table, m):
+    return table[m, ALPHA] <= ggx.MIN_ALPHA
+
+
+@njit(inline="always")
+def scatter_eval1(table, m, eta, wox, woy, woz, wix, wiy, wiz):
+    """f · |cosθi| of the whole material, transmission included (0 for a smooth glass's delta lobe)."""
+    w = table[m, GLASS]
+    if w <= 0.0:
+        return eval1(table, m, wox, woy, woz, wix, wiy, wiz)
+    r = g = b = 0.0
+    if wiz > 0.0 and w < 1.0:
+        r, g, b = eval1(table, m, wox, woy, woz, wix, wiy, wiz)
+        r, g, b = r * (1.0 - w), g * (1.0 - w), b * (1.0 - w)
+    if not _smooth_glass1(table, m):
+        tr, tg, tb = dielectric.eval1(table[m, TINT], table[m, TINT + 1], table[m, TINT + 2], table[m, ALPHA], eta,
+                                      wox, woy, woz, wix, wiy, wiz)
+        r, g, b = r + w * tr, g + w * tg, b + w * tb
+    return r, g, b
+
+
+@njit(inline="always")
+def scatter_pdf1(table, m, eta, wox, woy, woz, wix, wiy, wiz):
+    """The density of `scatter_sample1`'s non-delta directions."""
+    w = table[m, GLASS]
+    if w <= 0.0:
+        return pdf1(table, m, wox, woy, woz, wix, wiy, wiz)
+    density = 0.0
+    if wiz > 0.0 and w < 1.0:
+        density = (1.0 - w) * pdf1(table, m, wox, woy, woz, wix, wiy, wiz)
+    if not _smooth_glass1(table, m):
+        density += w * dielectric.pdf1(table[m, ALPHA], eta, wox, woy, woz, wix, wiy, wiz)
+    return density
+
+
+@njit(inline="always")
+def scatter_sample1(table, m, eta, wox, woy, woz, u_lobe, u1, u2):
+    """A direction of the whole material: (wi, f · |cosθi|, density, delta). For the smooth glass's delta lobe the
+    "f" is its weight and the density 1, with delta True; `u_lobe` chooses glass or the opaque lobes, and within the
+    glass reflection or transmission."""
+    w = table[m, GLASS]
+    if w <= 0.0:
+        wix, wiy, wiz = sample1(table, m, wox, woy, woz, u_lobe, u1, u2)
+        fr, fg, fb = eval1(table, m, wox, woy, woz, wix, wiy, wiz)
+        return wix, wiy, wiz, fr, fg, fb, pdf1(table, m, wox, woy, woz, wix, wiy, wiz), False
+    if u_lobe < w:
+        u_glass = u_lobe / w
+        if _smooth_glass1(table, m):
+            wix, wiy, wiz, weight, transmitted = dielectric.sample_smooth1(eta, wox, woy, woz, u_glass)
+            if transmitted:
+                return (wix, wiy, wiz, weight * table[m, TINT], weight * table[m, TINT + 1],
+                        weight * table[m, TINT + 2], 1.0, True)
+            return wix, wiy, wiz, weight, weight, weight, 1.0, True
+        wix, wiy, wiz, _, _, _, _ = dielectric.sample1(table[m, TINT], table[m, TINT + 1], table[m, TINT + 2],
+                                                      table[m, ALPHA], eta, wox, woy, woz, u1, u2, u_glass)
+    else:
+        wix, wiy, wiz = sample1(table, m, wox, woy, woz, min((u_lobe - w) / (1.0 - w), 1.0 - 2.0 ** -53), u1, u2)
+    fr, fg, fb = scatter_eval1(table, m, eta, wox, woy, woz, wix, wiy, wiz)
+    return wix, wiy, wiz, fr, fg, fb, scatter_pdf1(table, m, eta, wox, woy, woz, wix, wiy, wiz), False
 
 
 class SurfaceLobes:
