@@ -4,7 +4,7 @@
         [--resolution 640x480] [--latency-us 50] [--bandwidth-gbps 10] [--straggler 4 [--straggler-at 0.5]]
         [--no-steal]
         [--topology auto|ring|torus|N] [--hops 3] [--tile 32] [--samples-per-unit 16]
-        [--scene-distribution master|tree] [--no-spread] [--calibration FILE] [--no-ray-validation] [--no-validation]
+        [--scene-distribution master|tree] [--no-spread] [--calibration FILE] [--no-ray-validation] [--validated]
     .venv/bin/python benchmarks/scale.py --plot OUT.png --from A.json B.json ... [--stealing-only]
 
 1. Calibration, on this machine: the scene (by name, `troupe.scenes.catalog.scene_path`) is rendered on the local
@@ -14,12 +14,14 @@
    The master's and an actor's CPU per message are measured on one core by running the real classes in this
    process (`simulated_calibration.measure_message_costs`), plus the local engine's queues' and pipes' CPU per
    message at each end (`measure_local_transport`); the scene's wire size, load and BVH build are timed.
-   `--calibration FILE` keeps all this in FILE and reuses it when FILE exists.
+   `--calibration FILE` keeps all this in FILE and reuses it when FILE exists, together with its validation.
 2. Validation: real renders at --validation-spp on the local engine and on a Ray engine (a local Ray started here)
    with 1 and 2 actors, against the simulated engine with the calibration's costs and the same settings (and with
    each run's own unit costs: the model without the run-to-run drift of the machine); units of
    --validation-big-units samples on the local engine (the calibration scaled by samples); and the master's
-   saturation: the local engine with tracers that return zero tiles at once, against the simulation.
+   saturation: the local engine with tracers that return zero tiles at once, against the simulation. Every run's
+   JSON holds the validation of the calibration it used: run here, or, with --validated, the one kept in the
+   --calibration FILE when that calibration was validated (its rows name when they were measured).
 3. The study: the simulated engine at each --actors count, with and without stealing (only without: --no-steal),
    on a network of --latency-us and --bandwidth-gbps links; --straggler F makes one actor F times slower (the
    middle one, or one run for each place in --straggler-at, fractions of r). T is the frame time, from the first
@@ -98,6 +100,27 @@ def load_or_calibrate(path: Path | None, scene, args) -> Calibration:
     if path is not None:
         path.write_text(json.dumps(calibration.to_json()))
     return calibration
+
+
+def kept_validation(path: Path | None) -> list[dict]:
+    """The validation rows kept with a calibration file (--validated); a clear error where there are none."""
+    kept = json.loads(path.read_text()).get("validation") if path is not None and path.exists() else None
+    if not kept:
+        raise SystemExit(f"--validated needs a --calibration FILE that was validated; {path} holds no validation")
+    print(f"validation kept with {path}: {len(kept)} rows, measured {kept[0].get('measured', '?')}")
+    return kept
+
+
+def keep_validation(path: Path | None, validation: list[dict]) -> None:
+    """Keep the rows with the calibration they validate, so that later runs of it carry them."""
+    if path is None:
+        return
+    measured = time.strftime("%Y-%m-%d %H:%M")
+    for row in validation:
+        row.setdefault("measured", measured)
+    calibration = json.loads(path.read_text())
+    calibration["validation"] = validation
+    path.write_text(json.dumps(calibration))
 
 
 def tile_bytes(side: int) -> int:
@@ -347,8 +370,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--calibration", type=Path, help="keep the calibration here; reuse it if it exists")
     parser.add_argument("--tracer", default=DEFAULT_TRACER)
     parser.add_argument("--no-ray-validation", action="store_true")
-    parser.add_argument("--no-validation", action="store_true", help="skip validation (a study of a calibration "
-                                                                     "validated before)")
+    parser.add_argument("--validated", action="store_true", help="use the validation kept with the --calibration "
+                                                                  "FILE instead of validating again")
     parser.add_argument("--label", help="names this run in the plot's legend")
     parser.add_argument("--json", type=Path)
     parser.add_argument("--plot", type=Path, help="plot e against r from the --from JSON files")
@@ -366,10 +389,11 @@ def main(argv: list[str] | None = None) -> int:
     scene = load_usd(scene_path(args.scene))
     calibration = load_or_calibrate(args.calibration, scene, args)
     print_calibration(calibration, args.spp)
-    validation = []
-    if not args.no_validation:
+    validation = kept_validation(args.calibration) if args.validated else None
+    if validation is None:
         print("\nValidation (trace seconds, first RAY to the complete image):")
         validation = validate(calibration, scene, args)
+        keep_validation(args.calibration, validation)
     print("\nStudy:")
     rows = study(calibration, scene, args)
     print_tables(args.scene, rows, args)

@@ -240,16 +240,22 @@ def test_the_benchmark_writes_the_same_json_twice(tmp_path):
                       setup=SetupCosts(10_000, 0.01, 0.02))
     path = tmp_path / "calibration.json"
     path.write_text(json.dumps(cal.to_json()))
+    with pytest.raises(SystemExit, match="holds no validation"):  # --validated needs a validated calibration
+        scale.main(["--scene", "cornell", "--resolution", "64x48", "--spp", "8", "--actors", "1",
+                    "--calibration", str(path), "--validated"])
+    kept = [{"actors": 1, "engine": "local", "measured_s": 1.0, "simulated_s": 0.99, "measured": "then"}]
+    path.write_text(json.dumps({**cal.to_json(), "validation": kept}))
     outputs = []
     for run in range(2):
         out = tmp_path / f"run{run}.json"
         scale.main(["--scene", "cornell", "--resolution", "64x48", "--spp", "8", "--actors", "1", "2", "5",
                     "--samples-per-unit", "2", "--tile", "16", "--straggler", "4", "--latency-us", "200",
-                    "--calibration", str(path), "--no-validation", "--json", str(out)])
+                    "--calibration", str(path), "--validated", "--json", str(out)])
         outputs.append(out.read_text())
     assert outputs[0] == outputs[1]
     report = json.loads(outputs[0])
     assert {"scene", "resolution", "spp", "rows", "validation"} <= set(report)
+    assert report["validation"] == kept  # the run carries the validation of the calibration it used
     assert [(r["actors"], r["steal"]) for r in report["rows"]] == [(1, True), (2, True), (5, True), (1, False),
                                                                    (2, False), (5, False)]
     assert all({"actors", "steal", "seconds", "speedup", "efficiency"} <= set(r) for r in report["rows"])
