@@ -196,8 +196,9 @@ def test_a_signalled_render_leaves_nothing(tmp_path, signum, code):
     assert_clean(pids, shm)
 
 
-def render_within(seconds: float, engine, *args, **kwargs):
-    """engine.render, cancelled after `seconds`: a test whose render hangs must fail rather than hang."""
+def render_within(seconds: float, engine, *args, describe=None, **kwargs):
+    """engine.render, cancelled after `seconds`: a test whose render hangs must fail rather than hang.
+    `describe(engine)` says, for that failure, what the render was waiting for (read before it is cancelled)."""
     import threading
 
     outcome = {}
@@ -212,9 +213,10 @@ def render_within(seconds: float, engine, *args, **kwargs):
     worker.start()
     worker.join(seconds)
     if worker.is_alive():
+        waiting = f", in {describe(engine)}" if describe is not None else ""
         engine.cancel()
         worker.join()
-        raise AssertionError(f"the render did not finish within {seconds} s")
+        raise AssertionError(f"the render did not finish within {seconds} s{waiting}")
     if "error" in outcome:
         raise outcome["error"]
     return outcome["result"]

@@ -5,13 +5,12 @@ from __future__ import annotations
 
 import collections
 import re
-import threading
 
 import numpy as np
 import pytest
 
 from engine_doubles import tiny_scene
-from test_engine import PATTERN, SMALL, UNITS
+from test_engine import PATTERN, SMALL, UNITS, render_within
 from troupe.backend.engines.faults import DELAY_MAX, KILLED_EXIT_CODE, FaultSpecError, Faults
 from troupe.backend.engines.local import LocalEngine
 from troupe.backend.frame.master import RenderCancelled, RenderFailed
@@ -219,27 +218,11 @@ def waiting_for(master) -> str:
 def render_within_bound(engine):
     """The faulty render's result or RenderFailed; a render still running after BOUND seconds fails the test with
     what the master was waiting for (a hang), and is stopped."""
-    outcome = {}
-
-    def run():
-        try:
-            outcome["result"] = engine.render(tiny_scene(), SMALL, **UNITS)
-        except RenderFailed as err:
-            outcome["result"] = err
-        except BaseException as err:  # noqa: BLE001 - handed back to the test's thread
-            outcome["error"] = err
-
-    worker = threading.Thread(target=run)
-    worker.start()
-    worker.join(BOUND)
-    if worker.is_alive():
-        waiting = waiting_for(engine._master)  # the master's state is gone once the render is stopped
-        engine.cancel()
-        worker.join()
-        raise AssertionError(f"the render hung: still running after {BOUND:g} s, in {waiting}")
-    if "error" in outcome:
-        raise outcome["error"]
-    return outcome["result"]
+    try:
+        return render_within(BOUND, engine, tiny_scene(), SMALL, describe=lambda e: waiting_for(e._master),
+                             **UNITS)
+    except RenderFailed as err:
+        return err
 
 
 def check_outcome(kind: str, seed: int, outcome, reference) -> None:

@@ -115,11 +115,6 @@ class Rasterizer:
             sums.next += 1
         return True
 
-    @property
-    def tiles(self) -> list[tuple[int, int, int, int]]:
-        """The frame's tile rectangles (x0, y0, x1, y1)."""
-        return list(self._tiles)
-
     def tile_sums(self, rect: tuple[int, int, int, int]) -> tuple[np.ndarray, np.ndarray, int, int]:
         """A tile's ordered float64 sums over its samples in so far (even and odd half, (h, w, 3) each), how many
         samples that is and the rays traced for them (read-only views: the adaptive planner's view of a tile)."""

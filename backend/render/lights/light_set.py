@@ -70,9 +70,6 @@ class Light:
     def pdf_direction(self, d: np.ndarray) -> np.ndarray:
         return _pdf_direction_all(self.table, self.index, self.environment, _f64(d))
 
-    def radiance_at_infinity(self, d: np.ndarray) -> np.ndarray:
-        return _radiance_at_infinity_all(self.table, self.index, self.environment, _f64(d))
-
 
 def _f64(a: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(a, np.float64)
@@ -259,10 +256,3 @@ def _seen_all(lights, i, d):
 def _pdf_direction_all(lights, i, env, d):
     return np.array([pdf_direction1(lights, i, env, d[k, 0], d[k, 1], d[k, 2]) for k in range(len(d))])
 
-
-@njit
-def _radiance_at_infinity_all(lights, i, env, d):
-    out = np.empty((len(d), 3))
-    for k in range(len(d)):
-        out[k, 0], out[k, 1], out[k, 2] = radiance_at_infinity1(lights, i, env, d[k, 0], d[k, 1], d[k, 2])
-    return out
