@@ -255,4 +255,3 @@ def _seen_all(lights, i, d):
 @njit
 def _pdf_direction_all(lights, i, env, d):
     return np.array([pdf_direction1(lights, i, env, d[k, 0], d[k, 1], d[k, 2]) for k in range(len(d))])
-
