@@ -1,11 +1,11 @@
 """The render session: the backend that stays warm between renders, and the render of one frame into Blender.
 
-Blender is the master and rasterizer actor here: `Session.render` exports the depsgraph to USD, loads it into
-Troupe's SceneData, and runs the engine's frame in a helper thread while Blender's render thread draws each tile
-as the engine's rasterizer has it, shows progress and watches for Esc. The add-on uses only the engine interface
-(`troupe.backend.engines.engine.Engine`): start, render, cancel, close. The engine (its actor processes and the scene they hold)
-is kept between renders, so the next F12 press or animation frame starts at once; of the scene, only the array
-groups whose content hash changed are sent again (a frame where only the camera moved sends only the camera, and
+Blender is the master and rasterizer actor here: `Session.render` exports the depsgraph to USD, loads it into Troupe's
+SceneData, and runs the engine's frame in a helper thread while Blender's render thread draws each tile as the engine's
+rasterizer has it, shows progress and watches for Esc. The add-on uses only the engine interface
+(`troupe.backend.engines.engine.Engine`): start, render, cancel, close. The engine (its actor processes and the scene
+they hold) is kept between renders, so the next F12 press or animation frame starts at once; of the scene, only the
+array groups whose content hash changed are sent again (a frame where only the camera moved sends only the camera, and
 the actors keep their BVH). `free()` stops everything; it runs when the add-on is disabled and when Blender exits.
 """
 from __future__ import annotations

@@ -460,7 +460,8 @@ def test_a_glass_ball_under_an_hdri_matches_cycles_region_by_region(roughness, t
     is its max depth for Cycles' 16 bounces). The sky has no sun here: the floor under the ball is lit through it
     (a caustic, which both trace by BSDF sampling), and a sun's caustic would be noise in both. 4 %, not 3: the
     caustic is the noisiest part of both images at 512 spp; a ball that refracts with 1/η instead of η, or misses
-    its Fresnel reflection, is 7–10 per cent off in the regions through it (measured: 1/η for η puts them at 0.93–1.10)."""
+    its Fresnel reflection, is 7–10 per cent off in the regions through it (measured: 1/η for η puts them at
+    0.93–1.10)."""
     _hdri(tmp_path / "sky.exr", sun=False)
     scene = _white_floor_and_ball((64, 48), (0, 0, 1))
     bpy.data.objects["Sphere"].data.materials[0] = _glass("Glass", roughness)

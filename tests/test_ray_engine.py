@@ -19,8 +19,8 @@ from ray.cluster_utils import Cluster  # noqa: E402
 from troupe.backend.engines import ray as ray_engine, ray_hosting  # noqa: E402
 from troupe.backend.engines.local import LocalEngine  # noqa: E402
 from troupe.backend.frame.master import RenderFailed, plan_frame  # noqa: E402
-from troupe.backend.engines.ray import (RayEngine, RayEngineError, VersionMismatch, check_versions, mismatch_from_ray,  # noqa: E402
-                                       version_differences)
+from troupe.backend.engines.ray import (RayEngine, RayEngineError, VersionMismatch, check_versions,  # noqa: E402
+                                       mismatch_from_ray, version_differences)
 from troupe.backend.render.work import RenderSettings  # noqa: E402
 
 TESTS = Path(__file__).resolve().parent

@@ -1,24 +1,24 @@
 """The local engine: rendering actors as OS processes on this machine, the master in the calling process.
 
-embreex holds the GIL while it traverses, so actors are processes, not threads. Every message between them travels
-as the wire bytes of `troupe.protocol.encode` (the same bytes a remote host would receive; nothing is pickled), on one pipe per sender and
-receiver (`pipes.py`): the master to each worker and back, and each worker to the peers it may steal from or send
-stolen work to. The scene's arrays are placed in shared memory (the paper's relaxed encapsulation), one block per array
-group (geometry, materials, lights, camera; see `payloads.array_group`); each worker maps them read-only and builds
-its own BVH.
+embreex holds the GIL while it traverses, so actors are processes, not threads. Every message between them travels as
+the wire bytes of `troupe.protocol.encode` (the same bytes a remote host would receive; nothing is pickled), on one pipe
+per sender and receiver (`pipes.py`): the master to each worker and back, and each worker to the peers it may steal from
+or send stolen work to. The scene's arrays are placed in shared memory (the paper's relaxed encapsulation), one block
+per array group (geometry, materials, lights, camera; see `payloads.array_group`); each worker maps them read-only and
+builds its own BVH.
 
     with LocalEngine(actors=4) as engine:
         result = engine.render(scene, RenderSettings(256, 256, spp=64), steal=True, on_tile=callback)
         result.image  # (H, W, 3) float32
 
-The engine is a session: workers, their scene and their BVH stay warm between renders. A group whose content hash
-is unchanged is not placed again, and a worker maps only the groups new to it and keeps its BVH while the geometry
-is unchanged: an animation frame where only the camera, lights or materials moved sends only those
-(`RenderResult.placed`, `reused` and `bvh_built` say what each frame sent). Shutdown is explicit (`close`, or
-leaving the `with`) and also runs on an exception, KeyboardInterrupt, SIGTERM (inside `with`, in the main thread)
-and interpreter exit: every worker is stopped and joined (terminated, then killed, if it does not stop in time),
-the shared memory unlinked. A worker that dies mid-frame, or stays silent too long while it holds work (then it is
-killed), is reported to the master, which re-issues its units. `cancel()` stops a render from any thread. `TROUPE_FAULTS` injects faults into every message
+The engine is a session: workers, their scene and their BVH stay warm between renders. A group whose content hash is
+unchanged is not placed again, and a worker maps only the groups new to it and keeps its BVH while the geometry is
+unchanged: an animation frame where only the camera, lights or materials moved sends only those (`RenderResult.placed`,
+`reused` and `bvh_built` say what each frame sent). Shutdown is explicit (`close`, or leaving the `with`) and also runs
+on an exception, KeyboardInterrupt, SIGTERM (inside `with`, in the main thread) and interpreter exit: every worker is
+stopped and joined (terminated, then killed, if it does not stop in time), the shared memory unlinked. A worker that
+dies mid-frame, or stays silent too long while it holds work (then it is killed), is reported to the master, which
+re-issues its units. `cancel()` stops a render from any thread. `TROUPE_FAULTS` injects faults into every message
 between the master and the workers and between workers (`faults.py`).
 """
 from __future__ import annotations
@@ -317,8 +317,10 @@ class LocalEngine(HostedEngine):
             to_master = {n: pipe() for n in names}
             between = {pair: pipe() for pair in sorted(pairs)}
             for name in names:
-                readers = {"master": to_actor[name][0], **{a: ends[0] for (a, b), ends in between.items() if b == name}}
-                writers = {"master": to_master[name][1], **{b: ends[1] for (a, b), ends in between.items() if a == name}}
+                readers = {"master": to_actor[name][0],
+                           **{a: ends[0] for (a, b), ends in between.items() if b == name}}
+                writers = {"master": to_master[name][1],
+                           **{b: ends[1] for (a, b), ends in between.items() if a == name}}
                 p = self._context.Process(target=_worker_main, name=name, daemon=True,
                                           args=(name, readers, writers, table[name], self.tracer, os.getpid(), faults))
                 with _spawn_executable(self.python):

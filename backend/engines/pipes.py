@@ -138,11 +138,19 @@ class PipeReader:
 
 
 class Post:
-    """One process's pipes: the readers it takes mail from and the writers it sends on."""
+    """One process's pipes: the readers it takes mail from and the writers it sends on. The readers stay registered
+    with one poll object for the Post's life (a master of many actors would otherwise register them all again for
+    every wait); a writer is watched for room only while it has something pending."""
 
     def __init__(self, readers: list[PipeReader], writers: list[PipeWriter]):
         self.readers, self.writers = list(readers), list(writers)
         self._mail: collections.deque[bytes] = collections.deque()
+        # poll, not select: a master of many actors holds more than select's 1024 descriptors.
+        self._poller = select.poll()
+        self._readers_by_fd = {reader.fd: reader for reader in self.readers}
+        for fd in self._readers_by_fd:
+            self._poller.register(fd, select.POLLIN)
+        self._watched: set[int] = set()  # writers' fds registered for POLLOUT
 
     def wait(self, timeout: float) -> bytes | None:
         """The next message, waiting up to `timeout` seconds for one; pending writes go out meanwhile."""
@@ -153,7 +161,7 @@ class Post:
             if not self.readers:
                 time.sleep(max(0.0, deadline - time.monotonic()))
                 return None
-            readable, writable = _poll(self.readers, self.writers, max(0.0, deadline - time.monotonic()))
+            readable, writable = self._poll(max(0.0, deadline - time.monotonic()))
             self._read(readable)
             if not readable and not writable and time.monotonic() >= deadline:
                 break
@@ -171,13 +179,34 @@ class Post:
                 writer.flush()
             if not any(w.pending for w in self.writers):
                 return
-            readable, _ = _poll(self.readers, self.writers, max(0.0, deadline - time.monotonic()))
+            readable, _ = self._poll(max(0.0, deadline - time.monotonic()))
             self._read(readable)
 
-    def _read(self, readable: set[int]) -> None:
-        for reader in [r for r in self.readers if r.fd in readable]:
+    def _poll(self, timeout: float) -> tuple[list[int], bool]:
+        """The readers' fds with something to read (or at their end), and whether a pending writer has room."""
+        for writer in self.writers:
+            if writer.pending != (writer.fd in self._watched):
+                if writer.pending:
+                    self._poller.register(writer.fd, select.POLLOUT)
+                    self._watched.add(writer.fd)
+                else:
+                    self._poller.unregister(writer.fd)
+                    self._watched.discard(writer.fd)
+        readable, writable = [], False
+        for fd, event in self._poller.poll(timeout * 1000.0):
+            if fd in self._watched:
+                writable = True
+            else:  # POLLIN, or POLLHUP / POLLERR: reading finds the pipe's end
+                readable.append(fd)
+        return readable, writable
+
+    def _read(self, readable: list[int]) -> None:
+        for fd in readable:
+            reader = self._readers_by_fd[fd]
             reader.read(self._mail)
             if reader.ended:
+                self._poller.unregister(fd)
+                del self._readers_by_fd[fd]
                 self.readers.remove(reader)
                 reader.close()
 
@@ -186,20 +215,5 @@ class Post:
             end.close()
         self.readers.clear()
         self.writers.clear()
-
-
-def _poll(readers: list[PipeReader], writers: list[PipeWriter], timeout: float) -> tuple[set[int], set[int]]:
-    """The readers' fds with something to read (or at their end) and the pending writers' fds with room."""
-    poll = select.poll()  # not select(): a master of many actors holds more than its 1024 descriptors
-    for reader in readers:
-        poll.register(reader.fd, select.POLLIN)
-    for writer in writers:
-        if writer.pending:
-            poll.register(writer.fd, select.POLLOUT)
-    readable, writable = set(), set()
-    for fd, event in poll.poll(timeout * 1000.0):
-        if event & select.POLLOUT:
-            writable.add(fd)
-        else:  # POLLIN, or POLLHUP / POLLERR: reading finds the pipe's end
-            readable.add(fd)
-    return readable, writable
+        self._readers_by_fd.clear()
+        self._watched.clear()

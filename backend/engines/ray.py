@@ -3,12 +3,13 @@
     with RayEngine("ray://head:10001") as engine:     # or "auto" / None: the cluster this machine belongs to
         result = engine.render(scene, RenderSettings(256, 256, spp=64), steal=True, on_tile=callback)
 
-Each rendering actor is a Ray actor (`ray_hosting.ActorHost`) running our own `RenderingActor` with our own
-mailbox and event loop, unchanged; the `Master` runs unchanged in the calling process. Messages between them are
-our wire bytes; Ray only carries `bytes`. The scene's arrays go into Ray's object store by group (geometry,
-materials, lights, camera), each once per content hash (the hosts of the cluster each fetch one copy, which that
-host's processes map without copying), and every actor builds its own BVH, which it keeps while the geometry is
-unchanged: an animation frame where only the camera moved sends only the camera. Actors are spread over the cluster's nodes, one per CPU unless `actors` says otherwise.
+Each rendering actor is a Ray actor (`ray_hosting.ActorHost`) running our own `RenderingActor` with our own mailbox and
+event loop, unchanged; the `Master` runs unchanged in the calling process. Messages between them are our wire bytes; Ray
+only carries `bytes`. The scene's arrays go into Ray's object store by group (geometry, materials, lights, camera), each
+once per content hash (the hosts of the cluster each fetch one copy, which that host's processes map without copying),
+and every actor builds its own BVH, which it keeps while the geometry is unchanged: an animation frame where only the
+camera moved sends only the camera. Actors are spread over the cluster's nodes, one per CPU unless `actors` says
+otherwise.
 
 `TROUPE_FAULTS` injects faults into every message between them (`faults.py`); the master passes what it asks for
 to each actor, so the variable needs to be set only where the master runs.

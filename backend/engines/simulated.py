@@ -206,8 +206,8 @@ class SimulatedEngine:
                on_tile: Callable[[TileResult, Rasterizer], None] | None = None, tile: int = TILE_SIZE,
                samples_per_unit: int = SAMPLES_PER_UNIT, units: list[WorkUnit] | None = None,
                planner: RoundPlanner | None = None) -> SimulatedResult:
-        """Render one frame in virtual time, as `LocalEngine.render` does (`units` and `planner` too). Raises RenderFailed when
-        the master fails the frame or the simulation runs out of events before the frame is done."""
+        """Render one frame in virtual time, as `LocalEngine.render` does (`units` and `planner` too). Raises
+        RenderFailed when the master fails the frame or the simulation runs out of events before the frame is done."""
         wall = time.perf_counter()
         self._cancelled = False
         arrays, meta = scene.to_arrays()

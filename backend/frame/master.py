@@ -10,13 +10,13 @@ One frame at the master (Heirich & Arvo 1997, §2.2 and §3), in phases:
 3. stats: each actor answers the ACK with its STATS; with all of them in, the master stops, and the next frame may
    start.
 
-Lost actors (the host tells the master of a dead process by `lose`, never by a message): the master opens a new round, an
-END_OF_FRAME naming the lost actors to everyone alive, so that no actor waits for a steal answer that will never
-come. When every live actor has asked in the new round and units are still missing, those units were on the lost
-actors (an actor only asks once it holds no work, and every TILE precedes its sender's request on the same
-channel), so they are re-issued in blocks to the live actors, with one more round. A unit traced twice is dropped by
-id, so the image is bitwise that of a fault-free frame. `silent()` names an actor that holds work but has sent
-nothing for far longer than a unit takes, for the host to stop and report lost the same way.
+Lost actors (the host tells the master of a dead process by `lose`, never by a message): the master opens a new round,
+an END_OF_FRAME naming the lost actors to everyone alive, so that no actor waits for a steal answer that will never
+come. When every live actor has asked in the new round and units are still missing, those units were on the lost actors
+(an actor only asks once it holds no work, and every TILE precedes its sender's request on the same channel), so they
+are re-issued in blocks to the live actors, with one more round. A unit traced twice is dropped by id, so the image is
+bitwise that of a fault-free frame. `silent()` names an actor that holds work but has sent nothing for far longer than a
+unit takes, for the host to stop and report lost the same way.
 """
 from __future__ import annotations
 

@@ -127,8 +127,8 @@ class LightSet:
     def sample(self, p: np.ndarray, u_select: np.ndarray, u: np.ndarray) -> tuple[LightSample, np.ndarray]:
         """One light sample per point (the density includes the light choice), and a delta mask: the array form."""
         out = _set_sample_all(self.table, self.count, self.cdf, self.mesh.corners, self.mesh.table, self.mesh.cdf,
-                              self.environment, np.ascontiguousarray(p, np.float64), np.ascontiguousarray(u_select, np.float64),
-                              np.ascontiguousarray(u, np.float64))
+                              self.environment, np.ascontiguousarray(p, np.float64),
+                              np.ascontiguousarray(u_select, np.float64), np.ascontiguousarray(u, np.float64))
         return LightSample(out[:, 0:3], out[:, 3], out[:, 4:7], out[:, 7]), out[:, 8] > 0
 
 
