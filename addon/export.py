@@ -81,9 +81,11 @@ class Surface:
     ior: float = 1.5
     specular: tuple[float, float, float] | None = None
     # Glass: UsdPreviewSurface's opacity below 1 refracts with ior; the colour of the light let through has no
-    # input in the specification and travels as troupe:transmissionColor.
+    # input in the specification and travels as troupe:transmissionColor, a thin sheet (Blender 5.1+'s Thin Wall)
+    # as troupe:thinWalled.
     opacity: float = 1.0
     transmission_color: tuple[float, float, float] | None = None
+    thin_walled: bool = False
     # Image textures by UsdPreviewSurface input; a textured opacity with a threshold is a cut-out (Principled Alpha).
     textures: dict[str, TextureInput] = field(default_factory=dict)
     opacity_threshold: float = 0.0
@@ -229,6 +231,8 @@ def convert_principled(node, name, warn) -> Surface:
         # and tints what passes through by the base colour.
         surface.opacity, surface.ior = 1.0 - min(transmission, 1.0), ior
         surface.transmission_color = surface.diffuse
+        # Blender 5.1+: a thin wall is a sheet, which Cycles, like Troupe, sums as a pane's two faces.
+        surface.thin_walled = bool(_value(node, name, warn, "Thin Wall", default=0.0))
         if "diffuseColor" in surface.textures:
             warn(f"material '{name}': a textured Base Color tints the transmitted light by its own value only")
     color = _own_value(node, name, warn, surface, "emissiveColor", "Emission Color", "Emission",
@@ -642,6 +646,8 @@ def write_material(stage, path: Sdf.Path, surface: Surface) -> UsdShade.Material
         shader.CreateInput("opacity", Sdf.ValueTypeNames.Float).Set(surface.opacity)
         shader.CreateInput("troupe:transmissionColor", Sdf.ValueTypeNames.Color3f).Set(
             Gf.Vec3f(*surface.transmission_color))
+        if surface.thin_walled:
+            shader.CreateInput("troupe:thinWalled", Sdf.ValueTypeNames.Bool).Set(True)
     if surface.opacity_threshold > 0.0:
         shader.CreateInput("opacityThreshold", Sdf.ValueTypeNames.Float).Set(surface.opacity_threshold)
     write_textures(stage, path, shader, surface.textures)

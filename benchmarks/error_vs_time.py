@@ -22,7 +22,8 @@ same with independent random numbers, as Mitsuba's default sampler draws them), 
 (the tracer alone in this process, no actors: uniform and adaptive compared with nothing else in between).
 
 `--paper-scenes` instead compares the tracer alone, uniform against adaptive, on the paper's scenes at 128×96,
-each against a 1024-spp Troupe reference of its own (rendered once into benchmarks/results), and writes
+each against a 1024-spp Troupe reference of its own (rendered once into benchmarks/results, named by the scene's
+content), and writes
 error_vs_time-paper.csv.
 """
 from __future__ import annotations
@@ -219,8 +220,11 @@ def paper_reference(name: str, scene, max_depth: int) -> np.ndarray:
     from troupe.backend.engines.local import LocalEngine
     from troupe.backend.render.work import RenderSettings
 
+    from troupe.backend.frame.payloads import scene_digest
+
     w, h = PAPER_RESOLUTION
-    path = RESULTS / f"{name}-troupe-{PAPER_REFERENCE_SPP}spp-{w}x{h}.exr"
+    digest = scene_digest(*scene.to_arrays())[:12]  # a regenerated scene gets a reference of its own
+    path = RESULTS / f"{name}-{digest}-troupe-{PAPER_REFERENCE_SPP}spp-{w}x{h}.exr"
     if not path.exists():
         with LocalEngine() as engine:
             result = engine.render(scene, RenderSettings(w, h, PAPER_REFERENCE_SPP, max_depth, REFERENCE_SEED))

@@ -118,8 +118,8 @@ class MaterialModel:
     """One Troupe material as the anchors render it.
 
     kind: "diffuse" (no specular lobe), "plastic" (a Lambertian base under a dielectric GGX coat), "metal" (the
-    GGX lobe alone with a Schlick Fresnel of F0 = base colour) or "blend" (metallic between 0 and 1: the plastic
-    and the metal mixed by `metallic`)."""
+    GGX lobe alone with a Schlick Fresnel of F0 = base colour), "blend" (metallic between 0 and 1: the plastic
+    and the metal mixed by `metallic`) or "sheet" (thin glass: `ior`, and `tint` its colour per pass)."""
 
     kind: str
     base: tuple[float, float, float]  # the plastic's diffuse albedo (diffuseColor; not yet × (1 − metallic))
@@ -166,6 +166,15 @@ def material_model(scene, m: int) -> MaterialModel:
       reduces to Schlick's). 0 < metallic < 1: Mitsuba `blendbsdf` of the two by metallic, which is Troupe's sum
       exactly; Cycles' Principled blends the same way, but its Specular Tint must then serve both the coat's
       colour and the metal's F82 tint: a coloured coat on a partly metallic surface is not matched.
+    - Thin glass (troupe:thinWalled at opacity 0: the paper scenes' windows, glasses and clear plastic): Mitsuba
+      `thindielectric` of the same IOR, its reflectance and transmittance scaled to Troupe's sheet's at normal
+      incidence (Mitsuba's sheet is clear, R = 2r / (1 + r), where Troupe's absorbs inside, the more the longer an
+      oblique pass, so the two part at other angles by the tint's share: under 1 % for the panes, whose tint is
+      0.96); Cycles (5.0, which has no Thin Wall yet) the same sheet built of nodes: the exact Fresnel r of the
+      IOR at the cosine of the shading normal, R and T of the series (bsdfs/thin_dielectric.py) per colour with the
+      tint over the oblique pass's length, a sharp Glossy BSDF of colour R plus a Transparent BSDF of colour T
+      (whose light Cycles' shadow rays also let through, as Troupe's do). Mitsuba counts a crossing as a bounce;
+      Troupe and Cycles do not.
     - Measured on a dome-lit grey floor seen from above (32×24, 256 spp; tests/test_scene_anchors.py), the
       anchors' means are within 0.1 % of Troupe's for a rough and a smooth plastic, a metal and a half-metal.
       What still differs: Fresnel forms away from normal incidence (Schlick's against the exact one), and
@@ -175,6 +184,14 @@ def material_model(scene, m: int) -> MaterialModel:
     """
     base = tuple(float(v) for v in scene.base_color[m])
     f0 = tuple(float(v) for v in scene.specular_f0[m])
+    transmission = 0.0 if scene.transmission is None else float(scene.transmission[m])
+    if transmission > 0.0:
+        thin = scene.thin_walled is not None and bool(scene.thin_walled[m])
+        if not thin or transmission < 1.0:
+            raise ValueError(f"material {m}: only thin glass of opacity 0 is converted (transmission "
+                             f"{transmission}, thin-walled {thin})")
+        return MaterialModel("sheet", base, f0, float(scene.ior[m]),
+                             tuple(float(v) for v in scene.transmission_color[m]), 0.0, 0.0, MIN_ALPHA)
     metallic = float(np.clip(scene.metallic[m], 0.0, 1.0))
     roughness = float(scene.roughness[m])
     alpha = max(roughness * roughness, MIN_ALPHA)
@@ -310,6 +327,8 @@ def mitsuba_bsdf(model: MaterialModel, diffuse_albedo: float = 1.0) -> dict:
     metal = {"type": "principled", "base_color": _rgb(model.base), "metallic": 1.0,
              "roughness": math.sqrt(model.alpha), "sheen": 0.0, "clearcoat": 0.0, "spec_trans": 0.0,
              "anisotropic": 0.0}  # at metallic 1 `specular` and `spec_tint` (dielectric only) do not matter
+    if model.kind == "sheet":
+        return mitsuba_sheet(model)  # two-sided already (and `twosided` takes no transmitting BSDF)
     if model.kind == "diffuse":
         inner = {"type": "diffuse", "reflectance": _rgb(model.base)}
     elif model.kind == "plastic":
@@ -319,6 +338,25 @@ def mitsuba_bsdf(model: MaterialModel, diffuse_albedo: float = 1.0) -> dict:
     else:
         inner = {"type": "blendbsdf", "weight": model.metallic, "bsdf_0": plastic, "bsdf_1": metal}
     return {"type": "twosided", "bsdf": inner}
+
+
+def sheet_split(ior: float, tint, cos: float = 1.0) -> tuple[np.ndarray, np.ndarray, float]:
+    """Troupe's thin sheet (bsdfs/thin_dielectric.py, restated: the workers do not import the tracer): R and T per
+    colour at `cos`, and the single interface's Fresnel reflectance r."""
+    c = min(max(cos, 0.0), 1.0)
+    g = math.sqrt(ior * ior - 1.0 + c * c)
+    a, b = (g - c) / (g + c), (c * (g + c) - 1.0) / (c * (g - c) + 1.0)
+    r = 0.5 * a * a * (1.0 + b * b)
+    t = np.asarray(tint, np.float64)
+    bounce = 1.0 - r * r * t * t
+    return r + (1.0 - r) ** 2 * r * t * t / bounce, (1.0 - r) ** 2 * t / bounce, r
+
+
+def mitsuba_sheet(model: MaterialModel) -> dict:
+    reflect, transmit, r = sheet_split(model.ior, model.tint)
+    return {"type": "thindielectric", "int_ior": model.ior, "ext_ior": 1.0,
+            "specular_reflectance": _rgb(reflect / (2.0 * r / (1.0 + r))),
+            "specular_transmittance": _rgb(transmit / ((1.0 - r) / (1.0 + r)))}
 
 
 BLACK_BSDF = {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.0, 0.0, 0.0]}}
@@ -470,7 +508,9 @@ def _cycles_material(bpy, name: str, model: MaterialModel, emission, double_side
     nodes.clear()
     output = nodes.new("ShaderNodeOutputMaterial")
     output.target = "CYCLES"
-    if model.kind == "diffuse":
+    if model.kind == "sheet":
+        surface = _cycles_sheet(nodes, links, model)
+    elif model.kind == "diffuse":
         bsdf = nodes.new("ShaderNodeBsdfDiffuse")
         bsdf.inputs["Color"].default_value = (*model.base, 1.0)
         bsdf.inputs["Roughness"].default_value = 0.0  # Lambertian, not Oren-Nayar
@@ -506,6 +546,63 @@ def _cycles_material(bpy, name: str, model: MaterialModel, emission, double_side
         material.cycles.emission_sampling = "FRONT_BACK" if double_sided else "FRONT"
     links.new(surface, output.inputs["Surface"])
     return material
+
+
+def _cycles_sheet(nodes, links, model: MaterialModel):
+    """Troupe's thin sheet as Cycles nodes (see `material_model`): Glossy(R) + Transparent(T)."""
+    def operation_node(kind, output, operation, a, b=None, scale=None):
+        node = nodes.new(kind)
+        node.operation = operation
+        for socket, value in zip(node.inputs, (a, b)):
+            if isinstance(value, (float, tuple)):
+                socket.default_value = value
+            elif value is not None:
+                links.new(value, socket)
+        if scale is not None:
+            links.new(scale, node.inputs["Scale"])
+        return node.outputs[output]
+
+    def math_node(operation, a, b=None):
+        return operation_node("ShaderNodeMath", "Value", operation, a, b)
+
+    def vector_node(operation, a, b=None, scale=None):
+        return operation_node("ShaderNodeVectorMath", "Vector", operation, a, b, scale)
+
+    geometry = nodes.new("ShaderNodeNewGeometry")
+    dot = operation_node("ShaderNodeVectorMath", "Value", "DOT_PRODUCT", geometry.outputs["Incoming"],
+                         geometry.outputs["Normal"])
+    c = math_node("MINIMUM", math_node("ABSOLUTE", dot), 1.0)
+    n = float(model.ior)
+    g = math_node("SQRT", math_node("ADD", math_node("MULTIPLY", c, c), n * n - 1.0))
+    a = math_node("DIVIDE", math_node("SUBTRACT", g, c), math_node("ADD", g, c))
+    b = math_node("DIVIDE", math_node("SUBTRACT", math_node("MULTIPLY", c, math_node("ADD", g, c)), 1.0),
+                  math_node("ADD", math_node("MULTIPLY", c, math_node("SUBTRACT", g, c)), 1.0))
+    r = math_node("MULTIPLY", math_node("MULTIPLY", a, a), math_node("MULTIPLY", math_node("ADD", math_node(
+        "MULTIPLY", b, b), 1.0), 0.5))
+    # The tint per pass over an oblique pass's length, 1 / cosθt: t^(1 / cosθt) = exp(ln t / cosθt) per colour.
+    length = math_node("DIVIDE", 1.0, math_node("SQRT", math_node(
+        "SUBTRACT", 1.0, math_node("DIVIDE", math_node("SUBTRACT", 1.0, math_node("MULTIPLY", c, c)), n * n))))
+    combine = nodes.new("ShaderNodeCombineXYZ")
+    for socket, value in zip(combine.inputs, model.tint):
+        links.new(math_node("EXPONENT", math_node("MULTIPLY", length, math.log(min(max(value, 1e-6), 1.0)))), socket)
+    tint = combine.outputs["Vector"]
+    tint_squared = vector_node("MULTIPLY", tint, tint)
+    one_minus_r_squared = math_node("POWER", math_node("SUBTRACT", 1.0, r), 2.0)
+    bounce = vector_node("SUBTRACT", (1.0, 1.0, 1.0), vector_node("SCALE", tint_squared,
+                                                                  scale=math_node("MULTIPLY", r, r)))
+    reflect = vector_node("ADD", vector_node("SCALE", (1.0, 1.0, 1.0), scale=r), vector_node(
+        "DIVIDE", vector_node("SCALE", tint_squared, scale=math_node("MULTIPLY", one_minus_r_squared, r)), bounce))
+    transmit = vector_node("DIVIDE", vector_node("SCALE", tint, scale=one_minus_r_squared), bounce)
+    glossy = nodes.new("ShaderNodeBsdfGlossy")
+    glossy.distribution = "GGX"
+    glossy.inputs["Roughness"].default_value = 0.0
+    links.new(reflect, glossy.inputs["Color"])
+    transparent = nodes.new("ShaderNodeBsdfTransparent")
+    links.new(transmit, transparent.inputs["Color"])
+    add = nodes.new("ShaderNodeAddShader")
+    links.new(glossy.outputs["BSDF"], add.inputs[0])
+    links.new(transparent.outputs["BSDF"], add.inputs[1])
+    return add.outputs["Shader"]
 
 
 def _cycles_mesh(bpy, group: MeshGroup, material):
@@ -743,15 +840,19 @@ def render_troupe_series(scene, width: int, height: int, spps: list[int], max_de
     return results
 
 
-def reference_path(cache: Path, name: str, width: int, height: int, spp: int, max_depth: int) -> Path:
-    return cache / f"{name}-troupe-{spp}spp-{width}x{height}-depth{max_depth}.npz"
+def reference_path(cache: Path, name: str, scene, width: int, height: int, spp: int, max_depth: int) -> Path:
+    """The cached reference's file, named by the scene's content too: a regenerated scene gets a new one."""
+    from troupe.backend.frame.payloads import scene_digest
+
+    digest = scene_digest(*scene.to_arrays())[:12]
+    return cache / f"{name}-{digest}-troupe-{spp}spp-{width}x{height}-depth{max_depth}.npz"
 
 
 def reference_image(name: str, scene, width: int, height: int, spp: int, max_depth: int, cache: Path,
                     actors: int | None = None) -> dict:
     """The scene's Troupe reference: `spp` samples on all cores at REFERENCE_SEED, cached in `cache`. Its own
     noise rides on every relMSE measured against it; `own_relmse` estimates it (from its half-buffers)."""
-    path = reference_path(cache, name, width, height, spp, max_depth)
+    path = reference_path(cache, name, scene, width, height, spp, max_depth)
     if not path.exists():
         from troupe.backend.engines.local import LocalEngine
         from troupe.backend.render.work import RenderSettings

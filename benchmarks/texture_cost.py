@@ -1,6 +1,7 @@
 """What image textures and glass cost a path: the Cornell box as it is, then with each material's inputs read from
-textures, with a normal map, with a cut-out mask, and with its tall box made of smooth or of rough glass; the
-tracer alone, CPU microseconds a path (fastest of five traces of one 128×128×16 unit at max depth 6).
+textures, with a normal map, with a cut-out mask, and with its tall box made of smooth, of rough or of thin glass
+(troupe:thinWalled: each face a pane); the tracer alone, CPU microseconds a path (fastest of five traces of one
+128×128×16 unit at max depth 6).
 
     .venv/bin/python benchmarks/texture_cost.py
 
@@ -74,12 +75,14 @@ def variant(name: str, folder: Path) -> Usd.Stage:
         if name == "cut-out":
             _connect(stage, shader, "opacity", _image(folder / f"a{k}.exr", 1.0), "a")
             shader.CreateInput("opacityThreshold", Sdf.ValueTypeNames.Float).Set(0.5)
-    if name in ("smooth glass", "rough glass"):
+    if name in ("smooth glass", "rough glass", "thin glass"):
         glass = UsdShade.Material.Define(stage, "/Glass")
         surface = UsdShade.Shader.Define(stage, "/Glass/PreviewSurface")
         surface.CreateIdAttr("UsdPreviewSurface")
         surface.CreateInput("opacity", Sdf.ValueTypeNames.Float).Set(0.0)
-        surface.CreateInput("roughness", Sdf.ValueTypeNames.Float).Set(0.0 if name == "smooth glass" else 0.3)
+        surface.CreateInput("roughness", Sdf.ValueTypeNames.Float).Set(0.3 if name == "rough glass" else 0.0)
+        if name == "thin glass":
+            surface.CreateInput("troupe:thinWalled", Sdf.ValueTypeNames.Bool).Set(True)
         glass.CreateSurfaceOutput().ConnectToSource(surface.ConnectableAPI(), "surface")
         box = next(p for p in stage.Traverse() if p.GetName() == TALL_BOX)
         UsdShade.MaterialBindingAPI.Apply(box).Bind(glass)
@@ -102,7 +105,7 @@ def microseconds_a_path(stage: Usd.Stage, name: str) -> tuple[float, float]:
 def main() -> None:
     with tempfile.TemporaryDirectory() as folder:
         base = None
-        for name in ("plain", "diffuse", "three", "normal", "cut-out", "smooth glass", "rough glass"):
+        for name in ("plain", "diffuse", "three", "normal", "cut-out", "smooth glass", "rough glass", "thin glass"):
             cost, mean = microseconds_a_path(variant(name, Path(folder)), name)
             base = base or cost
             print(f"{name:>12}: {cost:.3f} µs a path ({cost / base - 1:+.0%}), image mean {mean:.4f}", flush=True)

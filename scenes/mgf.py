@@ -12,7 +12,7 @@ path, view)` writes the stage. The MGF reference (Greg Ward, LBL, 1995) defines 
 - `f` polygons may hold holes through seams; they are triangulated by ear clipping. A negative radius of `sph`,
   `cyl` or `cone` turns its surface inward. `ring` faces along its centre vertex's normal.
 
-Material approximations (the renderer has Lambertian diffuse, a GGX specular lobe and emission):
+Material approximations (the renderer has Lambertian diffuse, a GGX specular lobe, thin glass and emission):
 
 - Colour: a CIE (x, y) chromaticity (from `cxy`, `cspec` or `cct`) and a luminous value Y (the reflectance or
   emittance) become XYZ and then linear RGB in Radiance's primaries (R 0.640 0.330, G 0.290 0.600, B 0.150 0.060)
@@ -24,8 +24,13 @@ Material approximations (the renderer has Lambertian diffuse, a GGX specular lob
   roughness is perceptual (alpha = roughness²). A material without `rs` has specularColor 0 (purely Lambertian).
 - `ed` is diffuse emittance in lumens per square metre; the emitted radiance is ed / (π · 179) W sr⁻¹ m⁻²
   (179 lm/W is Radiance's luminous efficacy of white light) times the colour → emissiveColor.
-- `td`/`ts` (transmission) are not rendered. A material whose specular transmittance exceeds one half is treated as
-  clear glass and its surfaces are left out (their count is kept); other transmittance is dropped. Both warn.
+- `ts` (specular transmission) makes a thin sheet of glass (troupe:thinWalled, opacity 0): MGF's `ts` and `rs` are
+  a pane's transmittance and reflectance at normal incidence (Radiance's `rad2mgf` writes them so for its `glass`),
+  and `sheet_from` finds the one interface reflectance r, hence the ior, and the tint t per pass that give a sheet
+  exactly those two, R = r + (1 − r)² r t² / (1 − r² t²) and T = (1 − r)² t / (1 − r² t²) (bsdfs/thin_dielectric.py);
+  the sheet then follows Fresnel's law at other angles. A material that diffuses more than it transmits specularly
+  (rd + td > ts) stays opaque and its ts is dropped; a sheet's rd and td are dropped. `td` (diffuse transmission) is
+  not rendered. Each of these warns.
 - `sides`: MGF's default is 2. Non-emissive surfaces are doubleSided as `sides` says. Emitters are one-sided unless
   the file says `sides 2` explicitly, because Radiance light sources, which these files were converted from,
   radiate from their front only and the converters write no `sides`.
@@ -143,12 +148,47 @@ class Material:
 
     @property
     def clear(self) -> bool:
-        return self.ts > 0.5 and not self.emissive
+        """Whether it is a sheet of glass: it transmits specularly more than it diffuses."""
+        return self.ts > 0.0 and self.ts >= self.rd + self.td and not self.emissive
+
+
+def _sheet_tint(r: float, transmittance: float) -> float:
+    """The tint t per pass with which a sheet of interface reflectance r transmits `transmittance` at normal
+    incidence: the positive root of T r² t² + (1 − r)² t − T = 0, in the form that stays exact as r → 0."""
+    a = (1.0 - r) ** 2
+    return 2.0 * transmittance / (a + math.sqrt(a * a + 4.0 * (transmittance * r) ** 2))
+
+
+def _sheet_reflectance(r: float, t: float) -> float:
+    return r + (1.0 - r) ** 2 * r * t * t / (1.0 - r * r * t * t)
+
+
+def _vec3(v) -> str:
+    return "(" + ", ".join(f"{float(c):.4f}" for c in v) + ")"
+
+
+def sheet_from(reflectance: float, transmittance: np.ndarray) -> tuple[float, np.ndarray, bool]:
+    """(ior, tint per colour, exact) of the thin sheet whose reflectance and transmittance at normal incidence are
+    `reflectance` and `transmittance` (per colour; its luminance decides r). Where no sheet can do both (R + T
+    above what a clear sheet gives), the tint is 1 and `exact` is False: the sheet keeps the reflectance."""
+    target = 0.265 * transmittance[0] + 0.670 * transmittance[1] + 0.065 * transmittance[2]
+    lo, hi = 0.0, min(max(reflectance, 0.0), 0.999)
+    for _ in range(100):  # R(r, t(r)) grows with r: bisect for R = reflectance
+        r = 0.5 * (lo + hi)
+        if _sheet_reflectance(r, min(_sheet_tint(r, target), 1.0)) < reflectance:
+            lo = r
+        else:
+            hi = r
+    r = 0.5 * (lo + hi)
+    tint = np.array([_sheet_tint(r, float(c)) for c in transmittance])
+    exact = bool((tint <= 1.005).all())  # (a colour a little off neutral may ask a clear sheet for 0.1 % more)
+    root = math.sqrt(r)
+    return (1.0 + root) / (1.0 - root), np.minimum(tint, 1.0), exact
 
 
 @dataclass
 class SurfaceMaterial:
-    """The UsdPreviewSurface inputs for one MGF material state."""
+    """The UsdPreviewSurface inputs for one MGF material state; `sheet` (ior, tint) makes it a thin glass."""
 
     name: str
     diffuse: np.ndarray
@@ -156,6 +196,7 @@ class SurfaceMaterial:
     specular: np.ndarray
     roughness: float
     double_sided: bool
+    sheet: tuple[float, np.ndarray] | None = None
 
     @classmethod
     def from_mgf(cls, m: Material, name: str) -> "SurfaceMaterial":
@@ -163,6 +204,10 @@ class SurfaceMaterial:
         specular = np.minimum(xy_to_rgb(m.rs_xy, m.rs), 1.0)
         emission = xy_to_rgb(m.ed_xy, m.ed / (math.pi * WHITE_EFFICACY))
         double = m.sides == 2 and (m.sides_given or not m.emissive)
+        if m.clear:
+            ior, tint, _ = sheet_from(m.rs, xy_to_rgb(m.ts_xy, m.ts))
+            zero = np.zeros(3)
+            return cls(name, zero, emission, zero, 0.0, True, (ior, tint))
         return cls(name, diffuse, emission, specular, math.sqrt(max(m.rs_alpha, 0.0)), double)
 
 
@@ -408,7 +453,7 @@ class MGFScene:
     materials: list[SurfaceMaterial]
     primitives: dict[str, int]  # geometric entity → instances made (after arrays)
     objects: int  # named `o` contexts
-    clear_surfaces: int  # transmitting surfaces left out
+    glass_surfaces: int  # surfaces of thin glass (`ts`)
     warnings: list[str]
 
     @property
@@ -452,7 +497,7 @@ class _Reader:
         self.surfaces: list[SurfaceMaterial] = []
         self.groups: dict[tuple, MeshGroup] = {}
         self.primitives = dict.fromkeys(GEOMETRY, 0)
-        self.clear_surfaces = 0
+        self.glass_surfaces = 0
         self.warnings: list[str] = []
         self.warned_materials: set = set()
         self.where = ""
@@ -642,18 +687,20 @@ class _Reader:
         self.vertex[1] = nrm / length if length > 0 else None
 
     # --- geometry
-    def surface(self) -> tuple[int, Material] | None:
-        """The current material's row, or None when its surfaces are left out."""
+    def surface(self) -> tuple[int, Material]:
+        """The current material's row."""
         m = self.material
         key = m.snapshot()
         if key not in self.warned_materials and (m.ts > 0 or m.td > 0):
             self.warned_materials.add(key)
             if m.clear:
-                self.warn(f"material {m.name!r} transmits (ts {m.ts}): treated as clear, its surfaces left out")
+                ior, tint, exact = sheet_from(m.rs, xy_to_rgb(m.ts_xy, m.ts))
+                dropped = f"; its rd {m.rd} and td {m.td} dropped" if m.rd > 0 or m.td > 0 else ""
+                fit = "" if exact else " (rs + ts exceed a clear sheet's: its transmittance is lowered)"
+                self.warn(f"material {m.name!r} (rs {m.rs}, ts {m.ts}) is a thin sheet of glass: ior {ior:.3f}, "
+                          f"tint {_vec3(tint)}{fit}{dropped}")
             else:
                 self.warn(f"material {m.name!r} transmits (td {m.td}, ts {m.ts}): transmission dropped")
-        if m.clear:
-            return None
         if key not in self.surface_ids:
             base = prim_name(m.name or "default")
             taken = {s.name for s in self.surfaces}
@@ -667,13 +714,11 @@ class _Reader:
 
     def emit(self, kind: str, make):
         """Adds one instance per transform of the primitive `make(matrix) -> (points, normals, tris)`."""
-        found = self.surface()
+        sid, mat = self.surface()
         instances = self.xf_stack[-1]
         self.primitives[kind] += len(instances)
-        if found is None:
-            self.clear_surfaces += len(instances)
-            return
-        sid, mat = found
+        if mat.clear:
+            self.glass_surfaces += len(instances)
         if mat.emissive:
             key = (sid, "/".join(self.objects) or mat.name)
             name = prim_name(key[1])
@@ -786,7 +831,7 @@ class _Reader:
         if len(self.xf_stack) > 1:
             self.warn(f"{len(self.xf_stack) - 1} transform context(s) left open at the end")
         groups = [g for g in self.groups.values() if g.count]
-        return MGFScene(groups, self.surfaces, self.primitives, self.object_count, self.clear_surfaces,
+        return MGFScene(groups, self.surfaces, self.primitives, self.object_count, self.glass_surfaces,
                         self.warnings)
 
 
@@ -874,6 +919,12 @@ def write_usd(scene: MGFScene, path, view: View, *, resolution=(640, 480), meter
         shader.CreateInput("specularColor", f3).Set(Gf.Vec3f(*map(float, m.specular)))
         shader.CreateInput("roughness", Sdf.ValueTypeNames.Float).Set(float(m.roughness))
         shader.CreateInput("metallic", Sdf.ValueTypeNames.Float).Set(0.0)
+        if m.sheet is not None:
+            ior, tint = m.sheet
+            shader.CreateInput("opacity", Sdf.ValueTypeNames.Float).Set(0.0)
+            shader.CreateInput("ior", Sdf.ValueTypeNames.Float).Set(float(ior))
+            shader.CreateInput("troupe:transmissionColor", f3).Set(Gf.Vec3f(*map(float, tint)))
+            shader.CreateInput("troupe:thinWalled", Sdf.ValueTypeNames.Bool).Set(True)
         mat.CreateSurfaceOutput().ConnectToSource(shader.ConnectableAPI(), "surface")
         looks.append(mat)
 

@@ -99,7 +99,7 @@ def counts_row(name: str, scene: MGFScene) -> str:
     prims = sum(p.values())
     detail = ", ".join(f"{p[k]:,} {k}" for k in p if p[k])
     return (f"| {name} | {spec.objects:,} | {spec.lights} | {prims:,} ({detail}) | {scene.objects:,} | "
-            f"{scene.clear_surfaces:,} | {scene.triangle_count:,} | {len(scene.emitters)} |")
+            f"{scene.glass_surfaces:,} | {scene.triangle_count:,} | {len(scene.emitters)} |")
 
 
 def main(argv=None) -> None:
@@ -116,7 +116,7 @@ def main(argv=None) -> None:
         for message in caught:
             print("   ", message)
         rows.append(counts_row(name, scene))
-    print("| scene | paper: objects | paper: lights | MGF primitives | MGF objects (`o`) | clear, left out | "
+    print("| scene | paper: objects | paper: lights | MGF primitives | MGF objects (`o`) | thin glass | "
           "triangles | emitters |")
     print("|---|---|---|---|---|---|---|---|")
     print("\n".join(rows))

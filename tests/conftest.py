@@ -6,7 +6,21 @@ cannot give: root for network namespaces, say) may skip, and CI lists those skip
 """
 from __future__ import annotations
 
+from importlib import metadata
+
 import pytest
+
+
+def _blender_version() -> tuple[int, ...]:
+    try:
+        return tuple(int(part) for part in metadata.version("bpy").split(".")[:2])
+    except metadata.PackageNotFoundError:
+        return ()
+
+
+# Blender 5.3's inputs that Blender 5.0 lacks (the Principled BSDF's Thin Wall): their file runs in .venv-bpy53, by
+# tests/test_blender_bpy53.py, and is no test of this suite's bpy 5.0.1 at all (so it is not collected, not skipped).
+collect_ignore = ["test_blender_thin_wall.py"] if _blender_version() < (5, 3) else []
 
 
 def _reason(longrepr) -> str:

@@ -17,10 +17,11 @@ pytestmark = [pytest.mark.slow, pytest.mark.timeout(2400)]
 
 ROOT = Path(__file__).resolve().parent.parent
 PYTHON = ROOT / ".venv-bpy53" / "bin" / "python"
-# The add-on suite of the bpy module. Not the others of tests/test_blender_*.py: test_blender_binary.py and
+# The add-on suite of the bpy module, and what only Blender 5.3 has (test_blender_thin_wall.py, which the main suite
+# does not collect: tests/conftest.py). Not the others of tests/test_blender_*.py: test_blender_binary.py and
 # test_blender_viewport_gui.py drive Debian's Blender 3.4.1, and test_blender_install.py needs no Blender.
 FILES = ("test_blender_export.py", "test_blender_render.py", "test_blender_passes.py", "test_blender_extension.py",
-         "test_blender_textures.py", "test_blender_viewport.py")
+         "test_blender_textures.py", "test_blender_viewport.py", "test_blender_thin_wall.py")
 
 
 @pytest.fixture(scope="module")

@@ -473,9 +473,15 @@ def test_a_glass_ball_under_an_hdri_matches_cycles_region_by_region(roughness, t
     bpy.data.objects["Sphere"].data.materials[0] = _glass("Glass", roughness)
     add_camera((0, -4.5, 1.6), (85, 0, 0), lens=35.0)
     _hdri_world(tmp_path / "sky.exr")
+    assert worst_region_against_cycles(scene, tmp_path) < 0.04
+
+
+def worst_region_against_cycles(scene, tmp_path, samples=512) -> float:
+    """The scene by Cycles and by Troupe, 16 bounces, caustics on, Cycles' pixel filter a one-pixel box: the largest
+    relative difference of a channel's mean over a 4 × 4 grid of regions of the 64 × 48 image."""
     scene.render.engine = "CYCLES"
     scene.cycles.device = "CPU"
-    scene.cycles.samples = 512
+    scene.cycles.samples = samples
     for bounces in ("max_bounces", "transmission_bounces", "glossy_bounces", "diffuse_bounces"):
         setattr(scene.cycles, bounces, 16)
     scene.cycles.transparent_max_bounces = 16
@@ -488,9 +494,8 @@ def test_a_glass_ball_under_an_hdri_matches_cycles_region_by_region(roughness, t
     scene.render.threads_mode = "FIXED"
     scene.render.threads = 2
     cycles = render_still(scene, tmp_path / "cycles.exr")
-    troupe_settings(scene, samples=512, bounces=16, seed=1)
+    troupe_settings(scene, samples=samples, bounces=16, seed=1)
     troupe = render_still(scene, tmp_path / "troupe.exr")
     regions = [(slice(r * 12, (r + 1) * 12), slice(c * 16, (c + 1) * 16)) for r in range(4) for c in range(4)]
-    worst = max(float(np.max(np.abs(troupe[region].mean(axis=(0, 1)) / cycles[region].mean(axis=(0, 1)) - 1)))
-                for region in regions)
-    assert worst < 0.04, worst
+    return max(float(np.max(np.abs(troupe[region].mean(axis=(0, 1)) / cycles[region].mean(axis=(0, 1)) - 1)))
+               for region in regions)

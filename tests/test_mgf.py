@@ -305,13 +305,39 @@ def test_material_template_copies(tmp_path):
     assert m.name == "y" and m.diffuse[0] == pytest.approx(0.2) and m.specular[0] == pytest.approx(0.1)
 
 
-def test_clear_transmitter_is_left_out_with_a_warning(tmp_path):
-    with pytest.warns(MGFWarning, match=r"t\.mgf:12: material 'glass' transmits"):
-        scene = load(tmp_path, "m glass =\n\tts 0.9 0\n" + SQUARE + "f a b c d\n")
-    assert scene.clear_surfaces == 1 and scene.groups == []
+@pytest.mark.parametrize("rs, ts", [(0.0801, 0.8815), (0.0817, 0.9183), (0.04, 0.94), (0.0, 0.9)])
+def test_clear_glass_becomes_a_thin_sheet_with_its_reflectance_and_transmittance(tmp_path, rs, ts):
+    """The office's window, the soda shop's clear plastic and normal glass, and a pure filter: the sheet's R and T
+    at normal incidence, through the USD file and the loader, are the file's rs and ts."""
+    from troupe.backend.render.bsdfs import thin_dielectric
+    from troupe.backend.scene.usd_loader import load_usd
+
+    with pytest.warns(MGFWarning, match=rf"t\.mgf:\d+: material 'glass' \(rs {rs}, ts {ts}\) is a thin sheet"):
+        scene = load(tmp_path, f"m glass =\n\tc\n\trs {rs} 0\n\tc\n\tts {ts} 0\n" + SQUARE + "f a b c d\n")
+    assert scene.glass_surfaces == 1 and scene.triangle_count == 2
+    out = tmp_path / "t.usda"
+    write_usd(scene, out, View((0.5, 0.5, 3), (0, 0, -1), (0, 1, 0), 40, 30))
+    data = load_usd(out)
+    assert data.thin_walled.all() and data.transmission[0] == 1.0 and data.double_sided.all()
+    reflect, transmit = thin_dielectric.reflectance_transmittance(data.transmission_color[0], data.ior[0],
+                                                                   np.array([1.0]))
+    grey = xy_to_rgb((1 / 3, 1 / 3), 1.0)  # MGF's neutral is Radiance's white: within float32 of 1
+    np.testing.assert_allclose(reflect[0], rs * grey, rtol=1e-5, atol=1e-7)
+    np.testing.assert_allclose(transmit[0], ts * grey, rtol=1e-5)
+
+
+def test_glass_that_reflects_and_transmits_more_than_a_clear_sheet_keeps_its_reflectance(tmp_path):
+    with pytest.warns(MGFWarning, match="exceed a clear sheet's"):
+        scene = load(tmp_path, "m glass =\n\trs 0.04 0\n\tts 0.99 0\n" + SQUARE + "f a b c d\n")
+    ior, tint = scene.materials[0].sheet
+    assert tint.tolist() == [1.0, 1.0, 1.0] and 2 * ((ior - 1) / (ior + 1)) ** 2 / (1 + ((ior - 1) / (ior + 1)) ** 2) \
+        == pytest.approx(0.04)
+
+
+def test_a_diffuser_that_transmits_a_little_stays_opaque_with_a_warning(tmp_path):
     with pytest.warns(MGFWarning, match="transmission dropped"):
-        scene = load(tmp_path, "m shade =\n\trd 0.5\n\ttd 0.3\n" + SQUARE + "f a b c d\n")
-    assert scene.triangle_count == 2
+        scene = load(tmp_path, "m shade =\n\trd 0.5\n\ttd 0.3\n\tts 0.1 0\n" + SQUARE + "f a b c d\n")
+    assert scene.triangle_count == 2 and scene.glass_surfaces == 0 and scene.materials[0].sheet is None
 
 
 # ---------------------------------------------------------------- bad input

@@ -152,6 +152,38 @@ def test_materials_reflect_what_troupes_do_at_normal_incidence(tmp_path, materia
         sa.check_means(renderer, _anchor_ratio(renderer, entry, 256), tolerance=0.01)
 
 
+def _floor_under_a_sheet(tint) -> SceneData:
+    """The dome-lit floor seen from above across a pane of thin glass (troupe:thinWalled) that covers it."""
+    scene = _floor_under(DOME, (1.0, 1.0, 1.0), (0.0, 0.0))
+    scene.triangles = scene.triangles * np.float32([10, 1, 10])  # 60 wide: the pane covers nearly all the sky
+    pane = scene.triangles.copy()
+    pane[..., 1] = 1.5
+    scene.triangles = np.concatenate([scene.triangles, pane])
+    scene.normals = np.concatenate([scene.normals, scene.normals])
+    scene.material_ids = np.int32([0, 0, 1, 1])
+    scene.double_sided = np.zeros(4, bool)
+    for name, value in (("base_color", [0.0, 0.0, 0.0]), ("emission", [0, 0, 0]), ("specular_f0", [0, 0, 0])):
+        setattr(scene, name, np.concatenate([getattr(scene, name), np.float32([value])]))
+    scene.metallic, scene.roughness = np.zeros(2, np.float32), np.float32([1.0, 0.0])
+    scene.transmission, scene.ior = np.float32([0.0, 1.0]), np.float32([1.5, 1.52])
+    scene.transmission_color, scene.thin_walled = np.float32([[1, 1, 1], tint]), np.array([False, True])
+    scene.material_names = ["/World/Looks/floor", "/World/Looks/pane"]
+    return scene
+
+
+def test_thin_glass_lets_through_and_reflects_what_troupes_does(tmp_path):
+    """The office window's tint (measured: Mitsuba within 0.2 %, Cycles within 0.1 %); without the pane the floor is
+    7–8 % brighter, so a pane that an anchor dropped fails, as does one it rendered opaque. (Mitsuba's sheet cannot
+    lengthen an oblique pass: with a tint of 0.9 in blue it was 1.1 % off there.)"""
+    scene = _floor_under_a_sheet((0.9604, 0.9617, 0.9649))  # the office window's, scenes/README.md
+    assert sa.material_model(scene, 1).kind == "sheet"
+    image, _ = sa.render_troupe_tracer(scene, WIDTH, HEIGHT, 256, MAX_DEPTH, seed=1)
+    entry = {"arrays": sa.save_arrays(scene, tmp_path / "pane.npz"),
+             "mean": np.array(anchors.channel_means(image))}
+    for renderer in sa.ANCHORS:
+        sa.check_means(renderer, _anchor_ratio(renderer, entry, 256), tolerance=0.01)
+
+
 def _floor_and_emitter(double_sided: bool) -> SceneData:
     """The floor, lit by an emissive quad that faces it, whose back the camera sees (black unless double-sided)."""
     scene = _floor_under(DOME, (0.0, 0.0, 0.0), (0.0, 0.0))

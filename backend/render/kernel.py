@@ -5,16 +5,22 @@ light and BSDF sampling, Russian roulette, and Mitsuba's meaning of `max_depth` 
 emitters, 2 adds direct lighting, −1 is unbounded). Embree is called for every ray (`embree.intersect`,
 `embree.occluded`); the materials and lights are their modules' scalar functions, which only evaluate and sample.
 
-Random dimensions: 0–1 pixel jitter, 2–3 lens; then per bounce, from its first: light choice, light point (2),
+Random dimensions: 0–1 pixel jitter, 2–3 lens; then per vertex, from its first: light choice, light point (2),
 lobe, direction (2), roulette, one spare. A dimension's number is a pure function of the path's key and the
 dimension, so which dimensions a scene draws changes none of the others.
+
+A thin sheet of glass (bsdfs/thin_dielectric.py) that a path crosses is a vertex that scatters nothing: the path
+goes on along its line, its length (`depth`, which max_depth and roulette count) and its MIS state (the density of
+the last real bounce, measured from where that bounce was) unchanged, as a shadow ray crossing the sheet sees it.
+So the light through a window is found both by light samples and by the paths that hit the light, with one MIS
+weight between them. Each crossing still takes its own random dimensions.
 """
 from __future__ import annotations
 
 import numpy as np
 
 from . import rng, shading, sobol
-from .bsdfs import surface
+from .bsdfs import surface, thin_dielectric
 from .camera import HEIGHT, LENS_RADIUS, TAN_Y, generate1
 from .embree import intersect, occluded
 from .jit import njit
@@ -25,6 +31,7 @@ from .sampling import basis, power_heuristic
 RR_DEPTH = 5  # Mitsuba's default: roulette starts after five bounces
 RR_MAX_SURVIVAL = 0.95
 FAR = 1e30
+MAX_VERTICES = 1024  # sheet crossings, which a depth limit does not count, end somewhere: a guard against a stack
 DIMS_CAMERA = 4
 DIMS_PER_BOUNCE = 8
 LIGHT_CHOICE, LIGHT_POINT, LOBE, DIRECTION, ROULETTE = 0, 1, 3, 4, 6
@@ -83,6 +90,58 @@ def first_hit1(scene, scratch, material_ids, textures, epsilon, ox, oy, oz, dx, 
         t_min = t + epsilon
 
 
+@njit(inline="always")
+def facing_normal1(face_normals, vertex_normals, smooth, prim, bu, bv, dx, dy, dz):
+    """The facet's normal turned towards the ray's origin, and the shading normal turned to agree with it."""
+    gx, gy, gz = face_normals[prim, 0], face_normals[prim, 1], face_normals[prim, 2]
+    if dx * gx + dy * gy + dz * gz >= 0.0:
+        gx, gy, gz = -gx, -gy, -gz
+    if not smooth[prim]:
+        return gx, gy, gz, gx, gy, gz
+    b0 = 1.0 - bu - bv
+    sx = b0 * vertex_normals[prim, 0] + bu * vertex_normals[prim, 3] + bv * vertex_normals[prim, 6]
+    sy = b0 * vertex_normals[prim, 1] + bu * vertex_normals[prim, 4] + bv * vertex_normals[prim, 7]
+    sz = b0 * vertex_normals[prim, 2] + bu * vertex_normals[prim, 5] + bv * vertex_normals[prim, 8]
+    length = np.sqrt(sx * sx + sy * sy + sz * sz)
+    if length == 0.0:
+        length = 1.0
+    if sx * gx + sy * gy + sz * gz < 0.0:
+        length = -length
+    return gx, gy, gz, sx / length, sy / length, sz / length
+
+
+@njit
+def shadow_transmittance1(scene, scratch, face_normals, vertex_normals, smooth, material_ids, materials, textures,
+                          any_cutout, epsilon, ox, oy, oz, dx, dy, dz, t_max):
+    """What of a light sample's radiance reaches o along d: (r, g, b, intersection rays cast). Cut-away parts of
+    cut-outs let it all through, the sheets of thin glass each their transmittance (at the cosine the path would
+    see, with the shading normal the kernel's surface uses; a normal map is not read), anything else nothing."""
+    tr, tg, tb = 1.0, 1.0, 1.0
+    t_min = 0.0
+    cast = 0
+    while True:
+        t, prim, bu, bv = intersect(scene, scratch, ox, oy, oz, dx, dy, dz, t_min, t_max)
+        cast += 1
+        if prim < 0:
+            return tr, tg, tb, cast
+        t_min = t + epsilon
+        if any_cutout and cut_away1(material_ids, textures, prim, bu, bv):
+            continue
+        m = material_ids[prim]
+        w = materials[m, surface.GLASS]
+        if materials[m, surface.THIN] <= 0.0 or w <= 0.0:
+            return 0.0, 0.0, 0.0, cast
+        gx, gy, gz, sx, sy, sz = facing_normal1(face_normals, vertex_normals, smooth, prim, bu, bv, dx, dy, dz)
+        cos_o = -(dx * sx + dy * sy + dz * sz)
+        if cos_o <= 0.0:
+            cos_o = -(dx * gx + dy * gy + dz * gz)
+        sr, sg, sb = thin_dielectric.transmittance1(materials[m, surface.TINT], materials[m, surface.TINT + 1],
+                                                    materials[m, surface.TINT + 2], materials[m, surface.ETA], cos_o)
+        tr, tg, tb = tr * w * sr, tg * w * sg, tb * w * sb
+        if not max(tr, max(tg, tb)) > 0.0:
+            return 0.0, 0.0, 0.0, cast
+
+
 @njit
 def trace_unit(scene, scratch, corners, face_normals, vertex_normals, smooth, material_ids, materials,
                textures, lights, light_count, light_cdf, area_count, infinite_count, mesh_pmf, environment,
@@ -91,11 +150,12 @@ def trace_unit(scene, scratch, corners, face_normals, vertex_normals, smooth, ma
     """Traces the unit's paths into the per-pixel sums `even` and `odd` (of even and odd sample indices) and, when
     options asks for features, the first hit's albedo and normal into their sums. `textures`: the scene's
     `KernelTextures`. `options`: width, seed, frame, sampler, max_depth, strategy, features, any_specular,
-    samples_lights, any_cutout. Returns (intersection rays, shadow rays, paths whose radiance was not finite and
-    was dropped)."""
-    width, seed, frame, sampler, max_depth, strategy, features, any_specular, samples_lights, any_cutout = (
-        options[0], options[1], options[2], options[3], options[4], options[5], options[6] != 0,
-        options[7] != 0, options[8] != 0, options[9] != 0)
+    samples_lights, any_cutout, any_sheet. Returns (intersection rays, shadow rays, paths whose radiance was not
+    finite and was dropped)."""
+    width, seed, frame, sampler, max_depth, strategy = options[0], options[1], options[2], options[3], options[4], \
+        options[5]
+    features, any_specular, samples_lights, any_cutout, any_sheet = (
+        options[6] != 0, options[7] != 0, options[8] != 0, options[9] != 0, options[10] != 0)
     head = rng.frame_head(np.uint64(seed), np.uint64(frame))
     lens = camera[LENS_RADIUS] > 0.0
     # A texture footprint is a quarter of the angle a pixel subtends: the pixel's samples already average over the
@@ -124,7 +184,11 @@ def trace_unit(scene, scratch, corners, face_normals, vertex_normals, smooth, ma
                 ar, ag, ab, nx_, ny_, nz_ = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
                 bsdf_pdf = 0.0  # 0 marks camera rays: what they hit is counted without MIS
                 depth = 0
+                vertex = 0  # depth, and the sheets crossed
                 travelled = 0.0
+                # Where the last real bounce was, and how far the ray has come from there across sheets: what
+                # the density of a light sample from there, for MIS, is measured from.
+                bx, by, bz, carried = ox, oy, oz, 0.0
                 while True:
                     if any_cutout:
                         t, prim, bu, bv, cast = first_hit1(scene, scratch, material_ids, textures, epsilon, ox, oy, oz,
@@ -139,7 +203,7 @@ def trace_unit(scene, scratch, corners, face_normals, vertex_normals, smooth, ma
                         if t_light < t:
                             er, eg, eb = light_set.emitted1(lights, j, ox, oy, oz)
                             w = emission_weight(strategy, bsdf_pdf, lights[j, PMF] * light_set.pdf_hit1(
-                                lights, j, ox, oy, oz, dx, dy, dz, t_light))
+                                lights, j, bx, by, bz, dx, dy, dz, carried + t_light))
                             lr, lg, lb = lr + br * er * w, lg + bg * eg * w, lb + bb * eb * w
                     if prim < 0:
                         for j in range(area_count, area_count + infinite_count):
@@ -155,35 +219,27 @@ def trace_unit(scene, scratch, corners, face_normals, vertex_normals, smooth, ma
                             footprint = spread * (travelled + t) * frames[prim, shading.ST_PER_WORLD]
                             er, eg, eb = shading.emission1(textures, material_ids[prim], s_, t_, footprint)
                         w = emission_weight(strategy, bsdf_pdf, mesh_pmf * emissive_mesh.pdf_hit1(
-                            mesh_table, mesh_slot_of, prim, dx, dy, dz, t))
+                            mesh_table, mesh_slot_of, prim, dx, dy, dz, carried + t))
                         lr, lg, lb = lr + br * er * w, lg + bg * eg * w, lb + bb * eb * w
-                    if depth == 0:
+                    if vertex == 0:
                         ar, ag, ab = lr, lg, lb  # camera rays: all gathered so far is emission seen at full weight
                     travelled += t
                     last = 0 < max_depth <= depth + 1
-                    if (last and depth > 0) or prim < 0:
+                    # A sheet at the last depth still lets the path through, as it does the shadow rays of the
+                    # vertex before it.
+                    sheet = any_sheet and prim >= 0 and materials[material_ids[prim], surface.THIN] > 0.0
+                    if (last and depth > 0 and not sheet) or prim < 0 or vertex >= MAX_VERTICES:
                         break
 
                     # ---- surface: position, normals, local frame ----
                     px = corners[prim, 0] + bu * corners[prim, 3] + bv * corners[prim, 6]
                     py = corners[prim, 1] + bu * corners[prim, 4] + bv * corners[prim, 7]
                     pz = corners[prim, 2] + bu * corners[prim, 5] + bv * corners[prim, 8]
-                    gx, gy, gz = face_normals[prim, 0], face_normals[prim, 1], face_normals[prim, 2]
-                    entering = dx * gx + dy * gy + dz * gz < 0.0  # from the front: into the medium of a glass
-                    if not entering:  # towards the incoming ray
-                        gx, gy, gz = -gx, -gy, -gz
-                    sx, sy, sz = gx, gy, gz
-                    if smooth[prim]:
-                        b0 = 1.0 - bu - bv
-                        sx = b0 * vertex_normals[prim, 0] + bu * vertex_normals[prim, 3] + bv * vertex_normals[prim, 6]
-                        sy = b0 * vertex_normals[prim, 1] + bu * vertex_normals[prim, 4] + bv * vertex_normals[prim, 7]
-                        sz = b0 * vertex_normals[prim, 2] + bu * vertex_normals[prim, 5] + bv * vertex_normals[prim, 8]
-                        length = np.sqrt(sx * sx + sy * sy + sz * sz)
-                        if length == 0.0:
-                            length = 1.0
-                        if sx * gx + sy * gy + sz * gz < 0.0:
-                            length = -length
-                        sx, sy, sz = sx / length, sy / length, sz / length
+                    # From the front: into the medium of a glass. The normals face the incoming ray.
+                    entering = (dx * face_normals[prim, 0] + dy * face_normals[prim, 1]
+                                + dz * face_normals[prim, 2]) < 0.0
+                    gx, gy, gz, sx, sy, sz = facing_normal1(face_normals, vertex_normals, smooth, prim, bu, bv,
+                                                            dx, dy, dz)
                     m = material_ids[prim]
                     mt, mi = materials, m  # the material's row, or its copy as its textures make it here
                     mask = masks[m]
@@ -210,18 +266,18 @@ def trace_unit(scene, scratch, corners, face_normals, vertex_normals, smooth, ma
                         woy = -(dx * cx + dy * cy + dz * cz)
                         woz = -(dx * sx + dy * sy + dz * sz)
                     qx, qy, qz = px + gx * epsilon, py + gy * epsilon, pz + gz * epsilon
-                    if depth == 0:
+                    if vertex == 0:
                         if features:
                             ar += mt[mi, surface.DIFFUSE] + mt[mi, surface.F0]
                             ag += mt[mi, surface.DIFFUSE + 1] + mt[mi, surface.F0 + 1]
                             ab += mt[mi, surface.DIFFUSE + 2] + mt[mi, surface.F0 + 2]
                             nx_, ny_, nz_ = sx, sy, sz
-                        if last:
-                            break
-                    dim = DIMS_CAMERA + DIMS_PER_BOUNCE * depth
+                    if last and not sheet:
+                        break
+                    dim = DIMS_CAMERA + DIMS_PER_BOUNCE * vertex
 
                     # ---- emitter sampling ----
-                    if samples_lights:
+                    if samples_lights and not last:  # (last: a sheet, whose opaque part would lengthen the path)
                         u_select = draw1(sampler, key0, key1, dim + LIGHT_CHOICE)
                         v1, v2 = draw2(sampler, key0, key1, dim + LIGHT_POINT)
                         wx, wy, wz, dist, rr, rg, rb, light_pdf, delta, lit, b1, b2 = light_set.set_sample1(
@@ -245,29 +301,45 @@ def trace_unit(scene, scratch, corners, face_normals, vertex_normals, smooth, ma
                                 sox, soy, soz = qx, qy, qz
                                 if side < 0.0:
                                     sox, soy, soz = px - gx * epsilon, py - gy * epsilon, pz - gz * epsilon
-                                if any_cutout:
-                                    _, blocker, _, _, cast = first_hit1(scene, scratch, material_ids, textures,
-                                                                        epsilon, sox, soy, soz, wx, wy, wz, shadow_max)
-                                    shadowed = blocker >= 0
-                                else:
-                                    shadowed = occluded(scene, scratch, sox, soy, soz, wx, wy, wz, 0.0, shadow_max)
-                                    cast = 1
-                                shadow_rays += cast
-                                if not shadowed:
+                                vr = vg = vb = 1.0
+                                shadow_rays += 1
+                                if occluded(scene, scratch, sox, soy, soz, wx, wy, wz, 0.0, shadow_max):
+                                    vr = vg = vb = 0.0
+                                    if any_cutout or any_sheet:
+                                        # Something is in the way: a cut-away part or a sheet lets light by.
+                                        vr, vg, vb, cast = shadow_transmittance1(
+                                            scene, scratch, face_normals, vertex_normals, smooth, material_ids,
+                                            materials, textures, any_cutout, epsilon, sox, soy, soz, wx, wy, wz,
+                                            shadow_max)
+                                        shadow_rays += cast
+                                if max(vr, max(vg, vb)) > 0.0:
                                     weight = 1.0
                                     if strategy != LIGHT_ONLY and not delta:
                                         weight = power_heuristic(light_pdf, surface.scatter_pdf1(
                                             mt, mi, eta, wox, woy, woz, wix, wiy, wiz))
                                     scale = weight / light_pdf
-                                    lr += br * fr * rr * scale
-                                    lg += bg * fg * rg * scale
-                                    lb += bb * fb * rb * scale
+                                    lr += br * fr * rr * vr * scale
+                                    lg += bg * fg * rg * vg * scale
+                                    lb += bb * fb * rb * vb * scale
 
                     # ---- BSDF sampling ----
                     u_lobe = draw1(sampler, key0, key1, dim + LOBE) if any_specular else 1.0
                     v1, v2 = draw2(sampler, key0, key1, dim + DIRECTION)
-                    wix, wiy, wiz, fr, fg, fb, bsdf_pdf, specular_delta = surface.scatter_sample1(
+                    wix, wiy, wiz, fr, fg, fb, sampled_pdf, specular_delta = surface.scatter_sample1(
                         mt, mi, eta, wox, woy, woz, u_lobe, v1, v2)
+                    if sheet and specular_delta and wiz < 0.0:
+                        # Across the sheet on the same line; the origin just past it, on the far side.
+                        br, bg, bb = br * fr, bg * fg, bb * fb
+                        if not max(br, max(bg, bb)) > 0.0:
+                            break
+                        ox, oy, oz = px - gx * epsilon, py - gy * epsilon, pz - gz * epsilon
+                        carried += t
+                        t_max = t_max - t
+                        vertex += 1
+                        continue
+                    if last:
+                        break
+                    bsdf_pdf = sampled_pdf
                     dx = wix * tx + wiy * cx + wiz * sx
                     dy = wix * ty + wiy * cy + wiz * sy
                     dz = wix * tz + wiy * cz + wiz * sz
@@ -286,6 +358,7 @@ def trace_unit(scene, scratch, corners, face_normals, vertex_normals, smooth, ma
                     if side < 0.0:
                         qx, qy, qz = px - gx * epsilon, py - gy * epsilon, pz - gz * epsilon
                     depth += 1
+                    vertex += 1
 
                     # ---- Russian roulette ----
                     if depth >= RR_DEPTH:
@@ -296,6 +369,7 @@ def trace_unit(scene, scratch, corners, face_normals, vertex_normals, smooth, ma
                     if not max(br, max(bg, bb)) > 0.0:
                         break
                     ox, oy, oz = qx, qy, qz
+                    bx, by, bz, carried = qx, qy, qz, 0.0
                     t_max = FAR
                 if not (np.isfinite(lr) and np.isfinite(lg) and np.isfinite(lb)):
                     nonfinite += 1

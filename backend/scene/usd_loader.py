@@ -11,13 +11,15 @@ one is):
   constant interpolation, transformed by the inverse transpose; without them (or where they are zero or not finite)
   the flat face normal is used.
 * Materials: UsdPreviewSurface only. `specular_f0` is `specularColor` in the specular workflow (where `metallic` is
-  ignored and stored as 0), else the dielectric ((ior-1)/(ior+1))^2. A mesh with no bound material gets a
-  UsdPreviewSurface with its fallbacks (roughness 0.5, ior 1.5) and `primvars:displayColor` (constant, or the
-  mean of a varying one, with a warning) or, without one, the UsdPreviewSurface fallback grey 0.18. Textures, opacity
-  < 1, clearcoat, displacement and other shader ids give one warning each, by material and input, and the input's
-  own value is used. A material whose surface is another shader (a MaterialX network, through outputs:surface or
-  only outputs:mtlx:surface, or any other shader id) gives one warning naming it and the shader id, and each prim
-  bound to it is rendered with its displayColor as if it had no material.
+  ignored and stored as 0), else the dielectric ((ior-1)/(ior+1))^2. Opacity below 1 is glass (`transmission`),
+  a thin sheet where the namespaced `troupe:thinWalled` is true (`thin_walled`); UsdUVTexture networks are read by
+  `usd_textures.py`. A mesh with no bound material gets a UsdPreviewSurface with its fallbacks (roughness 0.5,
+  ior 1.5) and `primvars:displayColor` (constant, or the mean of a varying one, with a warning) or, without one,
+  the UsdPreviewSurface fallback grey 0.18. Clearcoat, displacement, other shader networks and unknown inputs give
+  one warning each, by material and input, and the input's own value is used. A material whose surface is another
+  shader (a MaterialX network, through outputs:surface or only outputs:mtlx:surface, or any other shader id) gives
+  one warning naming it and the shader id, and each prim bound to it is rendered with its displayColor as if it had
+  no material.
 * Lights: radiance = color x intensity x 2^exposure (x the blackbody colour of colorTemperature, normalised to white
   at 6500 K, when enableColorTemperature is set). `inputs:normalize` divides by the world-space emitting area (rect
   w*h, disk pi r^2, sphere 4 pi r^2). `light_to_world` is orthonormal (rotation and translation; it keeps a mirror),
@@ -75,8 +77,10 @@ _PREVIEW_FALLBACKS = {
     "specularColor": (0.0, 0.0, 0.0), "metallic": 0.0, "roughness": 0.5, "clearcoat": 0.0,
     "clearcoatRoughness": 0.01, "opacity": 1.0, "opacityThreshold": 0.0, "ior": 1.5, "normal": (0.0, 0.0, 1.0),
     "displacement": 0.0, "occlusion": 1.0,
-    # Not in the specification: the colour of the light a glass (opacity below 1) lets through.
-    "troupe:transmissionColor": (1.0, 1.0, 1.0),
+    # Not in the specification: the colour of the light a glass (opacity below 1) lets through, and whether the
+    # glass is a thin sheet (a window pane: one surface that light crosses on its line, bsdfs/thin_dielectric.py)
+    # rather than the boundary of a solid.
+    "troupe:transmissionColor": (1.0, 1.0, 1.0), "troupe:thinWalled": False,
 }
 # Inputs that change nothing while they hold their fallback; any other value is unsupported and warned about.
 # The rest are either rendered or rightly ignored by a path tracer: occlusion is a rasteriser's hint, and
@@ -501,6 +505,9 @@ class _StageReader:
         opacity_textured = any(input_name == "opacity" for input_name, *_ in textured)
         if threshold > 0.0 and not opacity_textured and float(values["opacity"]) < threshold:
             self.cut_away.add(row)  # a cut-out masked everywhere: nothing of it is rendered
+        if bool(values["troupe:thinWalled"]) and float(values["roughness"]) > 0.0 and float(values["opacity"]) < 1.0:
+            self.warn(f"{name}: a thin-walled glass is smooth; its roughness {float(values['roughness']):g} is used "
+                      "only by its opaque part")
         return row
 
     def _preview_surface(self, material: UsdShade.Material, textured: list) -> dict:
@@ -835,6 +842,7 @@ class _StageReader:
             ior=np.maximum(ior, 1.0).astype(np.float32) if glass else None,
             transmission_color=_clean(np.array([_rgb(m["troupe:transmissionColor"]) for m in rows], np.float32)
                                       .reshape(-1, 3), 1.0) if glass else None,
+            thin_walled=np.array([bool(m["troupe:thinWalled"]) for m in rows], bool) if glass else None,
             opacity_threshold=threshold if (threshold > 0).any() else None,
             **textures,
             light_kind=np.array([k for k, *_ in self.lights], np.int32),

@@ -10,12 +10,13 @@ with specularColor 0 and metallic 0 the surface is exactly Lambertian (Mitsuba's
 Glass: UsdPreviewSurface's opacity below 1 (with opacityThreshold 0) refracts with its ior. A material with
 transmission weight w = 1 − opacity is the mixture (1 − w) · (the two lobes above) + w · a dielectric interface
 (`dielectric`: smooth below ggx.MIN_ALPHA, else rough GGX with the material's alpha), whose transmitted light the
-tint colours. The `scatter*1` functions are that mixture, for a path that crosses the surface into the medium or
-out of it (eta is the relative index of that crossing); an opaque material (w = 0) takes the same path through
-them as without glass.
+tint colours; a thin-walled glass (troupe:thinWalled) is a sheet instead (`thin_dielectric`: always smooth, it
+reflects or lets a path through on its own line). The `scatter*1` functions are that mixture, for a path that
+crosses the surface into the medium or out of it (eta is the relative index of that crossing); an opaque material
+(w = 0) takes the same path through them as without glass.
 
 A material is one row of the table that `material_table` builds (DIFFUSE, COAT_F0, F0, ALPHA, P_SPECULAR, GLASS,
-ETA, TINT, and the inputs the first five derive from: BASE, METALLIC, ROUGHNESS); the scalar functions take the
+ETA, TINT, THIN, and the inputs the first five derive from: BASE, METALLIC, ROUGHNESS); the scalar functions take the
 table and a row index and are what the kernel calls, the array forms loop over them. Where an image texture feeds
 an input, the kernel copies the row, sets the input from the texture and calls `derive1`, which recomputes the
 derived columns as `material_table` does.
@@ -26,12 +27,12 @@ import numpy as np
 
 from ..jit import njit
 from ..sampling import luminance
-from . import dielectric, ggx, lambert
+from . import dielectric, ggx, lambert, thin_dielectric
 
 # Columns of a material row.
-DIFFUSE, COAT_F0, F0, ALPHA, P_SPECULAR, GLASS, ETA, TINT, BASE, METALLIC, ROUGHNESS = (
-    0, 3, 6, 9, 10, 11, 12, 13, 16, 19, 20)
-ROW = 21
+DIFFUSE, COAT_F0, F0, ALPHA, P_SPECULAR, GLASS, ETA, TINT, BASE, METALLIC, ROUGHNESS, THIN = (
+    0, 3, 6, 9, 10, 11, 12, 13, 16, 19, 20, 21)
+ROW = 22
 LUMINANCE = (0.2126, 0.7152, 0.0722)  # sampling.luminance's weights
 
 
@@ -50,13 +51,16 @@ def material_table(scene) -> np.ndarray:
     p_specular = np.where(w_total > 0, w_spec / np.where(w_total > 0, w_total, 1.0), 0.0)
     count = len(base)
     # A scene's materials without glass may not name its arrays at all (a test's plain namespace of materials).
-    transmission, ior, tint = (getattr(scene, n, None) for n in ("transmission", "ior", "transmission_color"))
+    transmission, ior, tint, thin = (getattr(scene, n, None) for n in ("transmission", "ior", "transmission_color",
+                                                                       "thin_walled"))
     glass = np.zeros(count) if transmission is None else transmission.astype(np.float64)
+    thin = np.zeros(count) if thin is None else thin.astype(np.float64)
     eta = np.full(count, 1.5) if ior is None else ior.astype(np.float64)
     tint = np.ones((count, 3)) if tint is None else tint.astype(np.float64)
     roughness = scene.roughness.astype(np.float64)[:, None]
     return np.ascontiguousarray(np.concatenate([diffuse, dielectric_f0, f0, alpha[:, None], p_specular[:, None],
-                                                glass[:, None], eta[:, None], tint, base, metallic, roughness],
+                                                glass[:, None], eta[:, None], tint, base, metallic, roughness,
+                                                thin[:, None]],
                                                axis=1))
 
 
@@ -133,7 +137,8 @@ def crossing_eta1(table, m, entering):
 
 @njit(inline="always")
 def _smooth_glass1(table, m):
-    return table[m, ALPHA] <= ggx.MIN_ALPHA
+    """Whether the glass is a delta: a smooth interface, or a sheet (which is always smooth)."""
+    return table[m, ALPHA] <= ggx.MIN_ALPHA or table[m, THIN] > 0.0
 
 
 @njit(inline="always")
@@ -171,7 +176,7 @@ def scatter_pdf1(table, m, eta, wox, woy, woz, wix, wiy, wiz):
 def scatter_sample1(table, m, eta, wox, woy, woz, u_lobe, u1, u2):
     """A direction of the whole material: (wi, f · |cosθi|, density, delta). For the smooth glass's delta lobe the
     "f" is its weight and the density 1, with delta True; `u_lobe` chooses glass or the opaque lobes, and within the
-    glass reflection or transmission."""
+    glass reflection or transmission. A sheet's transmission is exactly -wo, below the surface."""
     w = table[m, GLASS]
     if w <= 0.0:
         wix, wiy, wiz = sample1(table, m, wox, woy, woz, u_lobe, u1, u2)
@@ -179,6 +184,11 @@ def scatter_sample1(table, m, eta, wox, woy, woz, u_lobe, u1, u2):
         return wix, wiy, wiz, fr, fg, fb, pdf1(table, m, wox, woy, woz, wix, wiy, wiz), False
     if u_lobe < w:
         u_glass = u_lobe / w
+        if table[m, THIN] > 0.0:
+            wix, wiy, wiz, wr, wg, wb, _ = thin_dielectric.sample1(table[m, TINT], table[m, TINT + 1],
+                                                                   table[m, TINT + 2], table[m, ETA], wox, woy, woz,
+                                                                   u_glass)
+            return wix, wiy, wiz, wr, wg, wb, 1.0, True
         if _smooth_glass1(table, m):
             wix, wiy, wiz, weight, transmitted = dielectric.sample_smooth1(eta, wox, woy, woz, u_glass)
             if transmitted:
