@@ -340,13 +340,10 @@ def mitsuba_bsdf(model: MaterialModel, diffuse_albedo: float = 1.0) -> dict:
     return {"type": "twosided", "bsdf": inner}
 
 
-def sheet_split(ior: float, tint, cos: float = 1.0) -> tuple[np.ndarray, np.ndarray, float]:
-    """Troupe's thin sheet (bsdfs/thin_dielectric.py, restated: the workers do not import the tracer): R and T per
-    colour at `cos`, and the single interface's Fresnel reflectance r."""
-    c = min(max(cos, 0.0), 1.0)
-    g = math.sqrt(ior * ior - 1.0 + c * c)
-    a, b = (g - c) / (g + c), (c * (g + c) - 1.0) / (c * (g - c) + 1.0)
-    r = 0.5 * a * a * (1.0 + b * b)
+def sheet_split(ior: float, tint) -> tuple[np.ndarray, np.ndarray, float]:
+    """Troupe's thin sheet at normal incidence (bsdfs/thin_dielectric.py, restated: the workers do not import the
+    tracer): R and T per colour, and the single interface's Fresnel reflectance r."""
+    r = ((ior - 1.0) / (ior + 1.0)) ** 2
     t = np.asarray(tint, np.float64)
     bounce = 1.0 - r * r * t * t
     return r + (1.0 - r) ** 2 * r * t * t / bounce, (1.0 - r) ** 2 * t / bounce, r

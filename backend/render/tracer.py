@@ -83,8 +83,8 @@ class PathTracer:
                             or (self.materials[used, surface.GLASS] > 0).any() or lobes_from_textures.any())
         opacity_textured = (self.textures.masks[used] & (1 << shading.OPACITY)) != 0
         any_cutout = bool(((self.textures.cutout[used] > 0) & opacity_textured).any())
-        any_sheet = bool(((self.materials[used, surface.THIN] > 0) & (self.materials[used, surface.GLASS] > 0)).any()
-                         or ((self.materials[used, surface.THIN] > 0) & opacity_textured).any())
+        transmits = (self.materials[used, surface.GLASS] > 0) | opacity_textured
+        any_sheet = bool(((self.materials[used, surface.THIN] > 0) & transmits).any())
         self.options = np.array([settings.width, settings.seed, 0, SAMPLERS[settings.sampler], settings.max_depth,
                                  STRATEGIES[strategy], settings.features, any_specular,
                                  bool(self.lights) and strategy != "bsdf", any_cutout, any_sheet], np.int64)
