@@ -1,7 +1,7 @@
 """Troupe's settings, stored in the .blend file: one PropertyGroup per Blender data type that has any."""
 
 import bpy
-from bpy.props import BoolProperty, EnumProperty, IntProperty, PointerProperty, StringProperty
+from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, PointerProperty, StringProperty
 
 enum_samplers = (
     ("SOBOL", "Sobol", "Scrambled Sobol points, stratified across each pixel's samples: less noise per sample"),
@@ -17,8 +17,33 @@ enum_backends = (
 class TroupeRenderSettings(bpy.types.PropertyGroup):
     samples: IntProperty(
         name="Samples",
-        description="Number of samples per pixel",
+        description="Number of samples per pixel; with a noise threshold, the most that any pixel gets",
         min=1, max=1 << 24, default=64,
+    )
+    use_adaptive_sampling: BoolProperty(
+        name="Noise Threshold",
+        description="Sample adaptively: after Min Samples, only the tiles whose estimated noise is still high get "
+                    "more samples, until the image reaches the noise threshold (as troupe render "
+                    "--noise-threshold)",
+        default=False,
+    )
+    adaptive_threshold: FloatProperty(
+        name="Noise Threshold",
+        description="The estimated relative RMS error of the whole image at which sampling stops (0.03: a "
+                    "relative MSE of about 1e-3); lower values take more samples. 0 stops no tile early",
+        min=0.0, max=1.0, soft_min=0.001, default=0.03, precision=4, step=0.1,
+    )
+    adaptive_min_samples: IntProperty(
+        name="Min Samples",
+        description="Samples every tile gets before the noise threshold is checked (rounded up to 16)",
+        min=1, max=1 << 24, default=16,
+    )
+    time_limit: FloatProperty(
+        name="Time Limit",
+        description="Stop sampling after this long, counted from when the actors begin to trace (0: no limit). "
+                    "The image then depends on time (how fast the computer renders), not only on the scene and "
+                    "the settings; every pixel still gets its first round of samples",
+        min=0.0, default=0.0, step=100, unit="TIME_ABSOLUTE",
     )
     preview_samples: IntProperty(
         name="Viewport Samples",
@@ -38,8 +63,15 @@ class TroupeRenderSettings(bpy.types.PropertyGroup):
     )
     seed: IntProperty(
         name="Seed",
-        description="Seed of the random numbers: the image is a pure function of seed, frame, pixel and sample",
+        description="Seed of the random numbers: the image is a pure function of seed, pixel and sample (and, "
+                    "with an animated seed, frame)",
         min=0, max=(1 << 31) - 1, default=0,
+    )
+    use_animated_seed: BoolProperty(
+        name="Use Animated Seed",
+        description="Use a different noise pattern for each frame (as Cycles' animated seed): off, every frame "
+                    "has the same one",
+        default=False,
     )
     sampler: EnumProperty(
         name="Pattern",

@@ -21,6 +21,7 @@ import time
 import traceback
 import types
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 
@@ -77,12 +78,72 @@ def render_settings(scene, features: bool = False):
     from troupe.backend.render.work import RenderSettings
 
     render, props = scene.render, scene.troupe
-    scale = render.resolution_percentage / 100.0
+    # In integers, as Blender sizes its render result (29 % of 100 pixels is 29, where 0.29 * 100 is 28.999…).
+    percentage = render.resolution_percentage
     # Cycles' "max bounces 0" is direct lighting only, which Mitsuba's (and Troupe's) max_depth calls 2.
-    return RenderSettings(width=max(1, int(render.resolution_x * scale)),
-                          height=max(1, int(render.resolution_y * scale)),
+    return RenderSettings(width=max(1, render.resolution_x * percentage // 100),
+                          height=max(1, render.resolution_y * percentage // 100),
                           spp=props.samples, max_depth=props.max_bounces + 2, seed=props.seed,
                           sampler=props.sampler.lower(), features=features)
+
+
+def render_region(scene, width: int, height: int) -> tuple[int, int, int, int] | None:
+    """Blender's Render Region (Output › Format) as the backend's rectangle of pixels x0, y0, x1, y1 of the
+    `width` × `height` frame, rows from the top; None without one. Blender gives the render result this
+    rectangle's size, with or without Crop to Render Region, and puts it back into the whole frame itself."""
+    render = scene.render
+    if not render.use_border:
+        return None
+
+    # As Blender finds the region's pixels (render_init_from_main): a single-precision product, truncated.
+    def pixel(fraction: float, size: int) -> int:
+        return int(np.float32(fraction) * np.float32(size))
+
+    x0, x1 = pixel(render.border_min_x, width), pixel(render.border_max_x, width)
+    bottom, top = pixel(render.border_min_y, height), pixel(render.border_max_y, height)
+    return x0, height - top, x1, height - bottom
+
+
+@dataclass(frozen=True)
+class Sampling:
+    """How F12 and `blender -b` spend their samples (Sampling › Render): Noise Threshold (None: off), Min Samples
+    and Time Limit (seconds; 0: none), on the adaptive rounds of `troupe render --noise-threshold`."""
+
+    noise_threshold: float | None = None
+    min_samples: int = 16
+    time_limit: float = 0.0
+
+    @classmethod
+    def of(cls, scene) -> Sampling:
+        props = scene.troupe
+        return cls(props.adaptive_threshold if props.use_adaptive_sampling else None, props.adaptive_min_samples,
+                   props.time_limit)
+
+
+def noise_frame(scene) -> int:
+    """The frame number in the random numbers: the scene's frame with Seed › Animated on (a new noise pattern each
+    frame), else 0 (the same pattern every frame, as Cycles' default)."""
+    if not scene.troupe.use_animated_seed:
+        return 0
+    return scene.frame_current % (1 << 31)  # Blender's frames may be negative, the frame protocol's are not
+
+
+def render_frame(backend, scene_data, settings, sampling: Sampling, *, region=None, steal: bool = True,
+                 frame: int = 0, on_tile=None):
+    """One frame on `backend`, only `region`'s pixels (None: all): uniformly in one round, or, with a noise
+    threshold or a time limit, in the adaptive rounds of `troupe render --noise-threshold`."""
+    from troupe.backend.frame.adaptive import plan_region, render_adaptive
+    from troupe.backend.frame.master import SAMPLES_PER_UNIT
+
+    if sampling.noise_threshold is None and not sampling.time_limit:
+        units = None if region is None else plan_region(settings, frame, region)
+        return backend.render(scene_data, settings, steal=steal, frame=frame, on_tile=on_tile, units=units)
+    if sampling.noise_threshold is None:  # threshold 0: no tile stops early, the rounds are there for the clock
+        threshold, min_spp = 0.0, SAMPLES_PER_UNIT
+    else:
+        threshold, min_spp = sampling.noise_threshold, sampling.min_samples
+    return render_adaptive(backend, scene_data, settings, threshold, min_spp, frame=frame, steal=steal,
+                           on_tile=on_tile, region=region, time_limit=sampling.time_limit)
 
 
 def worker_python() -> str:
@@ -132,29 +193,36 @@ class TileView:
     rgb: np.ndarray  # (h, w, 3) float32
     albedo: np.ndarray | None
     normal: np.ndarray | None
-    progress: float  # fraction of the frame's units in
+    paths: int  # the tile's paths (pixels × samples)
     rays: int  # the tile's rays
+    seconds: float  # the actor's time tracing it
 
 
 class Film:
     """The Blender render result as tiles arrive: each pixel shows the mean of its samples in so far.
 
-    Tiles are drawn at most every DRAW_SECONDS, as one rectangle around all that changed: a redraw per tile would
-    keep Blender's interface too busy to notice Esc. With `camera_to_world` given, the denoising passes
-    (DENOISING_PASSES) are drawn with the image.
+    The result is `region` (x0, y0, x1, y1 of the frame, rows from the top; the whole `width` × `height` frame
+    without one), as Blender sizes it for a Render Region. Tiles are drawn at most every DRAW_SECONDS, as one
+    rectangle around all that changed: a redraw per tile would keep Blender's interface too busy to notice Esc.
+    With `camera_to_world` given, the denoising passes (DENOISING_PASSES) are drawn with the image.
     """
 
-    def __init__(self, engine, width: int, height: int, camera_to_world: np.ndarray | None = None):
-        self.engine, self.width, self.height = engine, width, height
+    def __init__(self, engine, width: int, height: int, camera_to_world: np.ndarray | None = None,
+                 region: tuple[int, int, int, int] | None = None):
+        self.engine = engine
+        self.region = (0, 0, width, height) if region is None else region
+        x0, y0, x1, y1 = self.region
+        self.width, self.height = x1 - x0, y1 - y0
         self.camera_to_world = camera_to_world
-        self.rgb = np.zeros((height, width, 3), np.float32)
-        self.features = np.zeros((2, height, width, 3), np.float32) if camera_to_world is not None else None
-        self._dirty: list[int] | None = None  # x0, y0, x1, y1 of what changed since the last draw
+        self.rgb = np.zeros((self.height, self.width, 3), np.float32)
+        self.features = None if camera_to_world is None else np.zeros((2, self.height, self.width, 3), np.float32)
+        self._dirty: list[int] | None = None  # x0, y0, x1, y1 of what changed since the last draw, in the result
         self._drawn = 0.0
 
     def add(self, view: TileView) -> None:
         h, w = view.rgb.shape[:2]
-        x0, y0, x1, y1 = view.x0, view.y0, view.x0 + w, view.y0 + h
+        x0, y0 = view.x0 - self.region[0], view.y0 - self.region[1]
+        x1, y1 = x0 + w, y0 + h
         self.rgb[y0:y1, x0:x1] = view.rgb
         if self.features is not None and view.albedo is not None:
             self.features[0, y0:y1, x0:x1] = view.albedo
@@ -174,7 +242,10 @@ class Film:
 
     def finish(self, result) -> None:
         """The finished frame (a RenderResult), bitwise the backend's image."""
-        self._write(0, 0, result.image, None if self.features is None else (result.albedo, result.normal))
+        x0, y0, x1, y1 = self.region
+        rgb, albedo, normal = (None if a is None else a[y0:y1, x0:x1] for a in (result.image, result.albedo,
+                                                                                 result.normal))
+        self._write(0, 0, rgb, None if self.features is None else (albedo, normal))
 
     def _write(self, x0: int, y0: int, rgb: np.ndarray, features=None) -> None:
         height, width = rgb.shape[:2]
@@ -202,38 +273,70 @@ def _set_pixels(render_pass, rgba: np.ndarray) -> None:
         render_pass.rect.foreach_set(rgba.reshape(-1, rgba.shape[-1]))
 
 
-class Progress:
-    """Blender's progress bar and statistics line: samples done, actors, rays per second."""
+def timecode(seconds: float) -> str:
+    """Seconds as Blender writes a time in its render statistics: MM:SS.hh, or HH:MM:SS.hh from an hour."""
+    hundredths = int(round(seconds * 100))
+    minutes, hundredths = divmod(hundredths, 6000)
+    hours, minutes = divmod(minutes, 60)
+    text = f"{minutes:02d}:{hundredths // 100:02d}.{hundredths % 100:02d}"
+    return f"{hours:02d}:{text}" if hours else text
 
-    def __init__(self, engine, spp: int, actors: int):
-        self.engine, self.spp, self.actors = engine, spp, actors
-        self.started = time.perf_counter()
-        self.done = 0.0
+
+class Progress:
+    """Blender's progress bar and statistics line, as Cycles': samples done of the most a pixel gets (the mean over
+    the rendered pixels, which adaptive sampling may stop short of the most), the time remaining, rays per second
+    and actors. Blender shows the time elapsed before it ("Time:"), in the render window and in `blender -b`.
+
+    The rate and the time remaining count from when the first tile began to be traced, as the time limit does
+    (adaptive.AdaptiveSampler), not from the actors' loading of the scene. The time remaining is that of the samples
+    left at the rate so far, within the time limit where one is set: with a noise threshold, where tiles stop
+    early, it is the most the render can take."""
+
+    def __init__(self, engine, spp: int, pixels: int, actors: int, time_limit: float = 0.0,
+                 clock: Callable[[], float] = time.perf_counter):
+        self.engine, self.spp, self.pixels, self.actors = engine, spp, pixels, actors
+        self.time_limit, self._clock = time_limit, clock
+        self.started: float | None = None
+        self.paths = 0
         self.rays = 0
 
     def add(self, view: TileView) -> None:
-        self.done = max(self.done, view.progress)
+        if self.started is None:
+            self.started = self._clock() - view.seconds
+        self.paths += view.paths
         self.rays += view.rays
 
+    @property
+    def samples(self) -> int:
+        """Samples done, as a mean over the rendered pixels."""
+        return self.paths // self.pixels
+
+    def text(self) -> str:
+        parts = [f"Sample {self.samples}/{self.spp}"]
+        if self.started is not None:
+            elapsed = max(self._clock() - self.started, 1e-9)
+            remaining = (self.pixels * self.spp - self.paths) * elapsed / max(self.paths, 1)
+            if self.time_limit:
+                remaining = max(0.0, min(self.time_limit - elapsed, remaining))
+            parts += [f"Remaining:{timecode(remaining)}", f"{self.rays / elapsed:,.0f} rays/s"]
+        return "Troupe | " + " | ".join(parts + [f"{self.actors} actors"])
+
     def show(self) -> None:
-        rate = self.rays / max(time.perf_counter() - self.started, 1e-9)
-        self.engine.update_progress(self.done)
-        self.engine.update_stats("", f"Troupe | Sample {int(self.spp * self.done)}/{self.spp} | "
-                                     f"{self.actors} actors | {rate:,.0f} rays/s")
+        self.engine.update_progress(min(1.0, self.paths / (self.pixels * self.spp)))
+        self.engine.update_stats("", self.text())
 
 
 class FrameJob:
-    """One frame rendered by the backend in a helper thread; what its tiles show waits in a queue for Blender's
-    thread."""
+    """One frame rendered by the backend in a helper thread, `render(on_tile)` (see `render_frame`); what its tiles
+    show waits in a queue for Blender's thread."""
 
-    def __init__(self, backend, scene_data, settings, steal: bool, frame: int):
+    def __init__(self, backend, render: Callable):
         self.backend = backend
         self.tiles: queue.Queue = queue.Queue()
         self.result = None
         self.error: BaseException | None = None
         self.cancelled = threading.Event()
-        self._thread = threading.Thread(target=self._run, args=(scene_data, settings, steal, frame),
-                                        name="troupe-master", daemon=True)
+        self._thread = threading.Thread(target=self._run, args=(render,), name="troupe-master", daemon=True)
 
     def start(self) -> None:
         self._thread.start()
@@ -264,13 +367,13 @@ class FrameJob:
         if self.cancelled.is_set():
             raise Cancelled()
         u = tile.unit
-        self.tiles.put(TileView(u.x0, u.y0, *rasterizer.tile_preview(u), rasterizer.progress, tile.rays))
+        self.tiles.put(TileView(u.x0, u.y0, *rasterizer.tile_preview(u), u.paths, tile.rays, tile.seconds))
 
-    def _run(self, scene_data, settings, steal, frame) -> None:
+    def _run(self, render) -> None:
         from troupe.backend.frame.master import RenderCancelled
 
         try:
-            self.result = self.backend.render(scene_data, settings, steal=steal, frame=frame, on_tile=self._on_tile)
+            self.result = render(self._on_tile)
         except RenderCancelled:
             self.cancelled.set()
         except BaseException as err:  # noqa: BLE001 - handed to Blender's thread, which reports it
@@ -331,6 +434,8 @@ class Session:
         frame = scene.frame_current
         passes = bool(depsgraph.view_layer.troupe.denoising_store_passes)
         settings = render_settings(scene, features=passes)
+        region = render_region(scene, settings.width, settings.height)
+        sampling = Sampling.of(scene)
         engine.update_stats("", "Troupe | Exporting the scene")
         exported = export_depsgraph(depsgraph)
         scene_data = load_stage(exported.stage, f"scene '{scene.name}' at frame {frame}")
@@ -344,9 +449,11 @@ class Session:
         if passes:  # the render result holds only Combined unless the engine adds its passes, as Cycles does
             for name, channels, chan_id, _ in DENOISING_PASSES:
                 engine.add_pass(name, channels, chan_id, layer=depsgraph.view_layer.name)
-        film = Film(engine, settings.width, settings.height, scene_data.camera.to_world if passes else None)
-        job = FrameJob(backend, scene_data, settings, props.use_load_balancing, frame)
-        progress = Progress(engine, settings.spp, backend.actors)
+        film = Film(engine, settings.width, settings.height, scene_data.camera.to_world if passes else None, region)
+        steal, seed_frame = props.use_load_balancing, noise_frame(scene)  # read here: bpy is not for other threads
+        job = FrameJob(backend, lambda on_tile: render_frame(backend, scene_data, settings, sampling, region=region,
+                                                             steal=steal, frame=seed_frame, on_tile=on_tile))
+        progress = Progress(engine, settings.spp, film.width * film.height, backend.actors, sampling.time_limit)
         job.start()
         while job.running or not job.tiles.empty():
             for view in job.take_tiles(POLL_SECONDS):
@@ -364,8 +471,8 @@ class Session:
         film.finish(job.result)
         self.last_result = job.result
         engine.update_progress(1.0)
-        engine.update_stats("", f"Troupe | {settings.spp} samples | {job.result.actors} actors | "
-                                f"{job.result.seconds:.2f} s")
+        engine.update_stats("", f"Troupe | Sample {progress.samples}/{settings.spp} | {job.result.actors} actors "
+                                f"| {job.result.seconds:.2f} s")
 
 
 _session: Session | None = None

@@ -46,15 +46,57 @@ class TROUPE_PT_sampling(TroupeButtonsPanel, bpy.types.Panel):
     bl_label = "Sampling"
 
     def draw(self, context):
+        pass  # Blender requires a draw; the settings are in the subpanels, as Cycles' are
+
+
+class TROUPE_PT_sampling_viewport(TroupeButtonsPanel, bpy.types.Panel):
+    bl_label = "Viewport"
+    bl_parent_id = "TROUPE_PT_sampling"
+
+    def draw(self, context):
+        layout = self.layout
+        layout.use_property_split = True
+        layout.use_property_decorate = False
+        layout.prop(context.scene.troupe, "preview_samples", text="Samples")
+
+
+class TROUPE_PT_sampling_render(TroupeButtonsPanel, bpy.types.Panel):
+    bl_label = "Render"
+    bl_parent_id = "TROUPE_PT_sampling"
+
+    def draw(self, context):
         layout = self.layout
         layout.use_property_split = True
         layout.use_property_decorate = False
         settings = context.scene.troupe
+        row = layout.column(align=True, heading="Noise Threshold").row(align=True)
+        row.prop(settings, "use_adaptive_sampling", text="")
+        threshold = row.row()
+        threshold.active = settings.use_adaptive_sampling
+        threshold.prop(settings, "adaptive_threshold", text="")
         column = layout.column(align=True)
-        column.prop(settings, "preview_samples", text="Viewport Samples")
-        column.prop(settings, "samples", text="Render Samples")
-        column.prop(settings, "seed")
-        column.prop(settings, "sampler")
+        if settings.use_adaptive_sampling:
+            column.prop(settings, "samples", text="Max Samples")
+            column.prop(settings, "adaptive_min_samples", text="Min Samples")
+        else:
+            column.prop(settings, "samples", text="Samples")
+        column.prop(settings, "time_limit")
+
+
+class TROUPE_PT_sampling_advanced(TroupeButtonsPanel, bpy.types.Panel):
+    bl_label = "Advanced"
+    bl_parent_id = "TROUPE_PT_sampling"
+    bl_options = {"DEFAULT_CLOSED"}
+
+    def draw(self, context):
+        layout = self.layout
+        layout.use_property_split = True
+        layout.use_property_decorate = False
+        settings = context.scene.troupe
+        layout.prop(settings, "sampler")
+        row = layout.row(align=True)
+        row.prop(settings, "seed")
+        row.prop(settings, "use_animated_seed", text="", icon="TIME")
 
 
 class TROUPE_PT_light_paths(TroupeButtonsPanel, bpy.types.Panel):
@@ -97,7 +139,8 @@ class TROUPE_PT_passes(TroupeButtonsPanel, bpy.types.Panel):
         layout.prop(context.view_layer.troupe, "denoising_store_passes")
 
 
-classes = (TROUPE_PT_sampling, TROUPE_PT_light_paths, TROUPE_PT_performance, TROUPE_PT_passes)
+classes = (TROUPE_PT_sampling, TROUPE_PT_sampling_viewport, TROUPE_PT_sampling_render, TROUPE_PT_sampling_advanced,
+           TROUPE_PT_light_paths, TROUPE_PT_performance, TROUPE_PT_passes)
 
 
 def borrowed_panels():

@@ -1,13 +1,14 @@
 """Adaptive sampling: the error estimator, the allocation of samples to tiles, and determinism on the engine."""
 from __future__ import annotations
 
-from dataclasses import astuple
+from dataclasses import astuple, replace
 
 import numpy as np
 import pytest
 
 from troupe.backend.render import rng
-from troupe.backend.frame.adaptive import AdaptiveSampler, relative_error, render_adaptive, trace_adaptive
+from troupe.backend.frame.adaptive import AdaptiveSampler, plan_region, region_tiles, relative_error, \
+    render_adaptive, trace_adaptive
 from troupe.backend.frame.master import plan_frame
 from troupe.backend.frame.rasterizer import Rasterizer
 from troupe.backend.render.work import RenderSettings, TileResult, WorkUnit
@@ -173,6 +174,95 @@ def test_threshold_zero_is_the_uniform_render_bitwise():
     assert len(adaptive.rounds) > 1
     for a, b in ((adaptive.image, uniform.image), (adaptive.even, uniform.even), (adaptive.odd, uniform.odd)):
         assert a.tobytes() == b.tobytes()
+
+
+# --- a render region, a time limit ----------------------------------------------------------------------------
+
+
+def _rounds(sampler: AdaptiveSampler, tracer, settings: RenderSettings, on_tile=lambda tile: None) -> Rasterizer:
+    """Trace every round `sampler` plans, in this process; `on_tile(tile)` after each unit."""
+    units, rasterizer, first = sampler.first_round(), None, 0
+    while units:
+        units = [WorkUnit(first + i, *astuple(u)[1:]) for i, u in enumerate(units)]
+        first += len(units)
+        if rasterizer is None:
+            rasterizer = Rasterizer(settings.width, settings.height, settings.spp, units)
+        else:
+            rasterizer.extend(units)
+        for unit in units:
+            tile = tracer.trace(unit)
+            rasterizer.add(tile)
+            on_tile(tile)
+        units = sampler.next_round(rasterizer)
+    return rasterizer
+
+
+def test_a_region_is_the_frames_tiles_clipped_to_it_with_the_frames_sample_ranges():
+    settings = RenderSettings(100, 70, spp=40)
+    region = (10, 33, 75, 64)
+    assert plan_region(settings, 2) == plan_frame(settings, 2)
+    assert region_tiles(settings, region, tile=32) == [(10, 33, 32, 64), (32, 33, 64, 64), (64, 33, 75, 64)]
+    ranges = {}
+    for unit in plan_frame(settings, 0):
+        ranges.setdefault((unit.x0, unit.y0), []).append((unit.s0, unit.s1))
+    units = plan_region(settings, 0, region)
+    assert [u.unit_id for u in units] == list(range(len(units)))
+    for unit in units:
+        assert 10 <= unit.x0 < unit.x1 <= 75 and 33 <= unit.y0 < unit.y1 <= 64
+        assert (unit.s0, unit.s1) in ranges[(unit.x0 - unit.x0 % 32, unit.y0 - unit.y0 % 32)]
+    for bad in ((0, 0, 0, 10), (-1, 0, 10, 10), (0, 0, 101, 10), (20, 10, 10, 20)):
+        with pytest.raises(ValueError, match="not a rectangle"):
+            plan_region(settings, 0, bad)
+
+
+@pytest.mark.parametrize("threshold", [0.0, 0.05])
+def test_a_region_is_sampled_alone(threshold):
+    settings = RenderSettings(80, 48, spp=128, seed=2)
+    region = (20, 5, 70, 40)
+    tracer = NoisyRightHalf(settings)
+    rasterizer = _rounds(AdaptiveSampler(settings, threshold, region=region, tile=16), tracer, settings)
+    image, samples = rasterizer.result().image, rasterizer.samples()
+    inside = (slice(5, 40), slice(20, 70))
+    outside = np.ones(samples.shape, bool)
+    outside[inside] = False
+    assert not image[outside].any() and not samples[outside].any()
+    assert samples[inside].min() >= 16
+    if threshold == 0:  # every tile to the cap: the region's pixels are bitwise the whole frame's
+        whole = trace_adaptive(tracer, settings, 0.0, tile=16)
+        assert image[inside].tobytes() == whole.image[inside].tobytes()
+
+
+def test_a_time_limit_cuts_the_rounds_to_the_time_left_and_then_stops():
+    settings = RenderSettings(64, 32, spp=1 << 20)
+    now = [0.0]
+    seconds_per_path, loading = 1e-6, 5.0  # the double's rays are its paths
+
+    def traced(tile):
+        if now[0] == 0.0:  # the actors load the scene before they trace the first unit
+            now[0] = loading
+        now[0] += tile.unit.paths * seconds_per_path
+        sampler.tile_in(replace(tile, seconds=tile.unit.paths * seconds_per_path))
+
+    sampler = AdaptiveSampler(settings, 0.0, time_limit=1.0, clock=lambda: now[0], tile=16)
+    samples = _rounds(sampler, NoisyRightHalf(settings), settings, traced).samples()
+    # The limit counts from the first unit's start, after the loading. The rounds are cut to what the time left
+    # can trace at the rate of the round before: this double's rate is exact, so the render ends before the
+    # limit, by less than one 16-sample pass over the image.
+    one_pass = settings.width * settings.height * 16 * seconds_per_path
+    assert loading + 1.0 - one_pass < now[0] <= loading + 1.0 + 1e-12
+    assert len(sampler.rounds) > 3
+    # Without a noise threshold no tile stops: every pixel has the same samples.
+    assert (samples == samples[0, 0]).all() and 16 < samples[0, 0] < settings.spp
+
+
+def test_without_a_time_limit_the_clock_is_never_read():
+    def clock():
+        raise AssertionError("the clock was read")
+
+    settings = RenderSettings(32, 32, spp=64)
+    _rounds(AdaptiveSampler(settings, 0.05, clock=clock), NoisyRightHalf(settings), settings)
+    with pytest.raises(ValueError, match="time limit"):
+        AdaptiveSampler(settings, 0.05, time_limit=-1.0)
 
 
 # --- on the engine: bitwise the same for any number of actors and any stealing -----------------------------------

@@ -83,12 +83,16 @@ def test_troupe_is_a_render_engine_with_cycles_style_settings():
     props = scene.troupe
     assert (props.samples, props.max_bounces, props.seed, props.actors) == (64, 4, 0, 0)
     assert props.backend == "LOCAL" and props.use_load_balancing
+    # Cycles' defaults: no noise threshold, no time limit, the same noise pattern every frame.
+    assert not props.use_adaptive_sampling and props.adaptive_threshold == pytest.approx(0.03)
+    assert (props.adaptive_min_samples, props.time_limit, props.use_animated_seed) == (16, 0.0, False)
+    assert session.Sampling.of(scene) == session.Sampling(None, 16, 0.0)
     settings = session.render_settings(scene)
     assert (settings.width, settings.height, settings.spp, settings.max_depth) == (100, 50, 64, 6)
     assert props.sampler == "SOBOL" and settings.sampler == "sobol"
     props.sampler = "INDEPENDENT"
     assert session.render_settings(scene).sampler == "independent"
-    for panel in (ui.TROUPE_PT_sampling, ui.TROUPE_PT_light_paths, ui.TROUPE_PT_performance):
+    for panel in ui.classes:
         assert panel.poll(SimpleNamespace(engine="TROUPE")) and not panel.poll(SimpleNamespace(engine="CYCLES"))
     # Blender's own material, light and world panels are shown for Troupe; EEVEE's own settings are not.
     from bl_ui import properties_data_light, properties_material, properties_world
@@ -118,8 +122,9 @@ def lights_and_depth_of_field_scene():
 
 
 def blender_and_troupe_render(scene, tmp_path, spp=16) -> tuple[np.ndarray, np.ndarray, str]:
-    """The scene rendered by Blender with Troupe (frame 1, max depth 6, seed 7), and its exported stage rendered by
-    `troupe render` likewise: (Blender's image, the command's image, the command's stderr)."""
+    """The scene rendered by Blender with Troupe (frame 1, max depth 6, seed 7, not animated: the noise of frame
+    0), and its exported stage rendered by `troupe render` likewise: (Blender's image, the command's image, the
+    command's stderr)."""
     troupe_settings(scene, samples=spp, bounces=4)
     scene.frame_set(1)
     image = render_still(scene, tmp_path / "blender.exr")
@@ -128,8 +133,8 @@ def blender_and_troupe_render(scene, tmp_path, spp=16) -> tuple[np.ndarray, np.n
     stage.GetRootLayer().Export(str(usd))
     width, height = scene.render.resolution_x, scene.render.resolution_y
     done = subprocess.run([str(TROUPE), "render", str(usd), "-o", str(tmp_path / "troupe.exr"), "--spp", str(spp),
-                           "--resolution", f"{width}x{height}", "--max-depth", "6", "--seed", "7", "--frame", "1",
-                           "--actors", "1"], capture_output=True, text=True)
+                           "--resolution", f"{width}x{height}", "--max-depth", "6", "--seed", "7", "--actors", "1"],
+                          capture_output=True, text=True)
     assert done.returncode == 0, done.stderr
     return image, read_rgb(tmp_path / "troupe.exr"), done.stderr
 
@@ -144,15 +149,23 @@ def test_blender_render_is_bitwise_troupe_render_of_the_exported_usd(build, tmp_
     assert np.array_equal(image, reference)
 
 
-def test_the_seed_includes_the_frame_so_an_unchanged_scene_differs_only_in_noise(tmp_path):
+def test_an_animated_seed_changes_the_noise_each_frame_and_an_unanimated_one_does_not(tmp_path):
     scene = cornell_box((32, 32))
     troupe_settings(scene, samples=4)
-    first = render_still(scene, tmp_path / "a.exr")
+    scene.frame_set(1)
+    still = [render_still(scene, tmp_path / "still1.exr")]
     scene.frame_set(2)
-    second = render_still(scene, tmp_path / "b.exr")
-    # Nothing moved, but the random numbers are a function of the frame: the noise differs, the mean does not.
-    assert not np.array_equal(first, second)
-    assert second.mean() == pytest.approx(first.mean(), rel=0.1)
+    still.append(render_still(scene, tmp_path / "still2.exr"))
+    assert np.array_equal(still[0], still[1])  # nothing moved, and the noise is frame 0's in both
+    scene.troupe.use_animated_seed = True
+    animated = [render_still(scene, tmp_path / "animated2.exr")]
+    scene.frame_set(1)
+    animated.append(render_still(scene, tmp_path / "animated1.exr"))
+    # The random numbers are a function of the frame: the noise differs, the mean does not.
+    assert not np.array_equal(animated[0], animated[1]) and not np.array_equal(animated[1], still[0])
+    assert animated[0].mean() == pytest.approx(animated[1].mean(), rel=0.1)
+    scene.frame_set(0)
+    assert np.array_equal(render_still(scene, tmp_path / "animated0.exr"), still[0])
 
 
 def test_an_animated_frame_is_the_still_render_of_its_pose(tmp_path):

@@ -44,18 +44,62 @@ sample), and each pixel's sums are added in ascending sample order in float64, s
 the same for any number of actors and any stealing. Sample ranges are cut on the same grid as `plan_frame`'s
 (multiples of `samples_per_unit`), so with noise_threshold 0 no tile ever stops and the image is bitwise the
 uniform render's.
+
+**A region** (`region`, a rectangle of the frame: Blender's Render Region) is sampled alone: the frame's tiles
+clipped to it (`region_tiles`), so a pixel's sample ranges, and with them its bits, are those of the whole frame's
+render (`plan_region` is the uniform plan of a region); the pixels outside stay 0.
+
+**A time limit** (`time_limit` seconds, 0: none) ends the sampling when it is spent: each round is cut, on the
+unit grid, to what the rays per second of the round before can trace in the time left, and none is planned once
+too little is left for a unit's samples. Round 0 is never cut. The time counts from when the first unit began to
+be traced (`tile_in`, which `render_adaptive` calls for each TILE), so the actors' loading of the scene is not in
+the limit, nor in round 0's rate. Only the time limit makes the image depend on time; without it the clock is
+never read.
 """
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass, field, replace
 from typing import Callable
 
 import numpy as np
 
-from .master import SAMPLES_PER_UNIT, TILE_SIZE
+from .master import SAMPLES_PER_UNIT, TILE_SIZE, plan_frame
 from .rasterizer import Rasterizer
 from ..render.work import RenderSettings, TileResult, WorkUnit
+
+
+Region = tuple[int, int, int, int]  # x0, y0, x1, y1: pixels [x0, x1) × [y0, y1), rows from the top
+
+
+def region_tiles(settings: RenderSettings, region: Region | None = None, tile: int = TILE_SIZE) -> list[Region]:
+    """The frame's tile rectangles (rows of tiles from the top, as `plan_frame`'s), clipped to `region` (None:
+    the whole frame); tiles outside it are left out."""
+    x0, y0, x1, y1 = _checked_region(settings, region)
+    return [(max(tx, x0), max(ty, y0), min(tx + tile, x1), min(ty + tile, y1))
+            for ty in range(y0 - y0 % tile, y1, tile) for tx in range(x0 - x0 % tile, x1, tile)]
+
+
+def plan_region(settings: RenderSettings, frame: int, region: Region | None = None, tile: int = TILE_SIZE,
+                samples_per_unit: int = SAMPLES_PER_UNIT) -> list[WorkUnit]:
+    """`plan_frame`'s units clipped to `region`: the uniform render of the region's pixels alone, bitwise the
+    whole frame's there (a pixel's sums depend on its sample ranges, not on its tile's rectangle)."""
+    rx0, ry0, rx1, ry1 = _checked_region(settings, region)
+    units = [replace(u, x0=max(u.x0, rx0), y0=max(u.y0, ry0), x1=min(u.x1, rx1), y1=min(u.y1, ry1))
+             for u in plan_frame(settings, frame, 0, tile, samples_per_unit)
+             if u.x0 < rx1 and rx0 < u.x1 and u.y0 < ry1 and ry0 < u.y1]
+    return _numbered(units, 0)
+
+
+def _checked_region(settings: RenderSettings, region: Region | None) -> Region:
+    if region is None:
+        return 0, 0, settings.width, settings.height
+    x0, y0, x1, y1 = region
+    if not (0 <= x0 < x1 <= settings.width and 0 <= y0 < y1 <= settings.height):
+        raise ValueError(f"region {region} is not a rectangle of pixels in the {settings.width}×{settings.height} "
+                         "frame")
+    return x0, y0, x1, y1
 
 
 def relative_error(even_sum: np.ndarray, odd_sum: np.ndarray, samples: int, floor: float) -> float:
@@ -98,22 +142,30 @@ class AdaptiveSampler:
     `first_round()` gives round 0's units; `next_round(rasterizer)`, once every unit issued so far is in the
     rasterizer, those of the next round (none when every tile has stopped): the master calls it within one frame
     session (`Master.start(planner=...)`), `trace_adaptive` between rounds traced here. `result(rasterizer)` is the
-    image and how the samples were spent."""
+    image and how the samples were spent. `region` and `time_limit`: see the module's docstring; `clock` is what
+    the time limit reads."""
 
     def __init__(self, settings: RenderSettings, noise_threshold: float, min_spp: int = SAMPLES_PER_UNIT, *,
-                 frame: int = 0, tile: int = TILE_SIZE, samples_per_unit: int = SAMPLES_PER_UNIT):
+                 frame: int = 0, tile: int = TILE_SIZE, samples_per_unit: int = SAMPLES_PER_UNIT,
+                 region: Region | None = None, time_limit: float = 0.0,
+                 clock: Callable[[], float] = time.perf_counter):
         if noise_threshold < 0 or not math.isfinite(noise_threshold):
             raise ValueError(f"--noise-threshold must be a finite number ≥ 0, not {noise_threshold}")
         if min_spp < 1 or tile < 1 or samples_per_unit < 1:
             raise ValueError(f"--min-spp ({min_spp}), tile ({tile}) and samples per unit ({samples_per_unit}) "
                              "must be positive")
+        if time_limit < 0 or not math.isfinite(time_limit):
+            raise ValueError(f"the time limit must be a finite number of seconds ≥ 0, not {time_limit}")
         self.settings, self.threshold, self.frame = settings, noise_threshold, frame
         self.tile, self.step = tile, samples_per_unit
         # Round 0 ends on the unit grid (so that ranges match the uniform plan's) and has both halves.
         self.min_spp = min(settings.spp, max(2, _round_up(min_spp, samples_per_unit)))
-        w, h = settings.width, settings.height
-        self.tiles = [(x0, y0, min(x0 + tile, w), min(y0 + tile, h)) for y0 in range(0, h, tile)
-                      for x0 in range(0, w, tile)]
+        self.tiles = region_tiles(settings, region, tile)
+        self.time_limit, self._clock = time_limit, clock
+        self._started: float | None = None  # when round 0 was planned, then when its first unit began tracing
+        self._round_started = 0.0  # when the latest round was planned (round 0: began tracing)
+        self._tracing = False  # whether a TILE has come
+        self._rays_before = 0  # rays traced in the rounds before the latest
         self._planned = dict.fromkeys(self.tiles, 0)  # samples issued so far
         self._target = dict.fromkeys(self.tiles, self.min_spp)  # samples it will have after this round
         self.errors: dict[tuple[int, int], float] = {}
@@ -132,11 +184,20 @@ class AdaptiveSampler:
         if not rasterizer.complete:
             raise ValueError(f"{len(rasterizer.missing())} of the frame's units are missing: a round is planned "
                              "only from a whole one")
-        samples = {rect: rasterizer.tile_sums(rect)[2] for rect in self.tiles}
-        if samples != self._planned:
+        sums = {rect: rasterizer.tile_sums(rect) for rect in self.tiles}
+        if {rect: n for rect, (_, _, n, _) in sums.items()} != self._planned:
             raise ValueError("the rasterizer does not hold the rounds this sampler planned")
-        self._plan(rasterizer)
+        self._plan(sums)
+        if self.time_limit > 0:
+            self._fit_to_time_left(sums)
         return self._issue()
+
+    def tile_in(self, tile: TileResult) -> None:
+        """A TILE came (the engine's `on_tile`): the first one says when tracing began, its arrival less its
+        seconds, from which the time limit counts."""
+        if self.time_limit > 0 and not self._tracing:
+            self._tracing = True
+            self._started = self._round_started = self._clock() - tile.seconds
 
     def _issue(self) -> list[WorkUnit]:
         units = []
@@ -150,13 +211,16 @@ class AdaptiveSampler:
             self._planned[rect] = s
         if units:
             self.rounds.append(len(units))
+            if self.time_limit > 0:
+                self._round_started = self._clock()
+                if self._started is None:
+                    self._started = self._round_started
         return units
 
-    def _plan(self, rasterizer: Rasterizer) -> None:
-        sums = {rect: rasterizer.tile_sums(rect) for rect in self.tiles}
+    def _plan(self, sums: dict) -> None:
         if self.floor is None:  # after round 0, every pixel has min_spp samples
             total = sum(float(even.sum() + odd.sum()) for even, odd, _, _ in sums.values())
-            pixels = self.settings.width * self.settings.height * 3
+            pixels = sum((x1 - x0) * (y1 - y0) for x0, y0, x1, y1 in self.tiles) * 3
             self.floor = total / pixels / self.min_spp
         floor = max(self.floor, np.finfo(np.float64).tiny)
         sigma, cost = {}, {}
@@ -179,6 +243,24 @@ class AdaptiveSampler:
                 continue  # below its tolerance: it stops
             total = math.ceil(min(2 * n, max(n + 1, wanted)))
             self._target[rect] = min(self.settings.spp, _round_up(total, self.step))
+
+    def _fit_to_time_left(self, sums: dict) -> None:
+        """Cut the planned round to what the time left can trace at the latest round's seconds per ray, each
+        tile's share by the same factor and down to the unit grid; no tile gets more once the limit is spent."""
+        now = self._clock()
+        left = self._started + self.time_limit - now
+        rays = sum(tile_rays for _, _, _, tile_rays in sums.values())
+        per_ray = (now - self._round_started) / max(rays - self._rays_before, 1)
+        self._rays_before = rays
+        more = {rect: self._target[rect] - self._planned[rect] for rect in self.tiles}
+        # A tile's rays per sample so far are its cost per sample in this round.
+        needed = per_ray * sum(more[rect] * sums[rect][3] / max(sums[rect][2], 1) for rect in self.tiles)
+        if needed <= left:
+            return
+        share = max(left, 0.0) / needed
+        for rect in self.tiles:
+            n = self._planned[rect]
+            self._target[rect] = n + int(share * more[rect]) // self.step * self.step
 
     def result(self, rasterizer: Rasterizer) -> AdaptiveResult:
         """The finished adaptive render, from the frame's rasterizer."""
@@ -207,12 +289,20 @@ def trace_adaptive(tracer, settings: RenderSettings, noise_threshold: float, min
 def render_adaptive(engine, scene, settings: RenderSettings, noise_threshold: float,
                     min_spp: int = SAMPLES_PER_UNIT, *, frame: int = 0, steal: bool = True,
                     on_tile: Callable[[TileResult, Rasterizer], None] | None = None, tile: int = TILE_SIZE,
-                    samples_per_unit: int = SAMPLES_PER_UNIT):
+                    samples_per_unit: int = SAMPLES_PER_UNIT, region: Region | None = None,
+                    time_limit: float = 0.0):
     """An adaptive render on an engine's actors: every round within one frame session (one SCENE, one barrier
-    that each round reopens). Returns the engine's RenderResult, whose `adaptive` is the AdaptiveResult."""
+    that each round reopens). Returns the engine's RenderResult, whose `adaptive` is the AdaptiveResult.
+    `region`: sample only its pixels; `time_limit`: seconds after which no more rounds are planned (0: none)."""
     sampler = AdaptiveSampler(settings, noise_threshold, min_spp, frame=frame, tile=tile,
-                              samples_per_unit=samples_per_unit)
-    return engine.render(scene, settings, steal=steal, frame=frame, on_tile=on_tile, planner=sampler)
+                              samples_per_unit=samples_per_unit, region=region, time_limit=time_limit)
+
+    def tile_in(tile: TileResult, rasterizer: Rasterizer) -> None:
+        sampler.tile_in(tile)
+        if on_tile is not None:
+            on_tile(tile, rasterizer)
+
+    return engine.render(scene, settings, steal=steal, frame=frame, on_tile=tile_in, planner=sampler)
 
 
 def _numbered(units: list[WorkUnit], first_id: int) -> list[WorkUnit]:
