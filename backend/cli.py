@@ -123,6 +123,7 @@ def parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.WARNING, format="troupe: %(levelname)s: %(message)s")
+    logging.getLogger("troupe.backend.engines.engine").setLevel(logging.INFO)  # where the kernels came from
     argv = sys.argv[1:] if argv is None else list(argv)
     try:
         if argv[:1] == ["blender"]:  # every later argument, options included, is the installer's
@@ -288,12 +289,20 @@ def _blender(argv: list[str]) -> int:
 def _warm(args) -> int:
     import time
 
-    from .render.jit import KERNEL_CACHE
+    from .engines.engine import KERNEL_SOURCES
+    from .render import kernel_files
+    from .render.jit import KERNEL_CACHE, compile_events
     from .render.tracer import PathTracer
 
     start = time.perf_counter()
-    PathTracer.warm()
-    print(f"troupe: kernels ready in {KERNEL_CACHE} ({time.perf_counter() - start:.1f} s)")
+    with compile_events() as compiled:
+        source = PathTracer.warm(on_compile=lambda: print(f"troupe: compiling the tracer for this host "
+                                                          f"(key {kernel_files.host_key()}), once", flush=True))
+    seconds = time.perf_counter() - start
+    if compiled:
+        for name, took, within in compiled:
+            print(f"troupe: compiled {name} in {took:.1f} s, with the {within} functions it calls")
+    print(f"troupe: kernels {KERNEL_SOURCES[source]} in {seconds:.1f} s: {KERNEL_CACHE}")
     return 0
 
 

@@ -21,6 +21,7 @@ class MessageType(IntEnum):
     SHUTDOWN = 11
     ERROR = 12
     STATS = 13
+    COMPILING = 14  # an actor compiles the tracer before it reads its mail: wait for it
 
 
 # Larger runs first. TRANSFER outranks RAY so that stolen work lands between two ray batches; END_OF_FRAME ranks
@@ -39,6 +40,7 @@ PRIORITY: dict[MessageType, int] = {
     MessageType.HELLO: 0,
     MessageType.STATS: 0,
     MessageType.ERROR: 0,
+    MessageType.COMPILING: 0,
 }
 
 DEFAULT_PRIORITY = -1  # reserved: "use PRIORITY[type]"

@@ -29,7 +29,7 @@ import numpy as np
 
 from .messages import Message, MessageType
 
-PROTOCOL_VERSION = 1
+PROTOCOL_VERSION = 2  # 2: COMPILING
 MAGIC = b"\x89TRP"  # the high first byte fails fast on text and on 7-bit-clean transports
 HEADER = struct.Struct("<4sHHhQHQ")
 CHECKSUM = struct.Struct("<I")

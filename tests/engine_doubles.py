@@ -50,9 +50,10 @@ class PatternTracer:
         self.slow_factor = float(os.environ.get("TROUPE_TEST_SLOW_FACTOR", "1"))
 
     @classmethod
-    def warm(cls) -> None:
+    def warm(cls, kernels=None, on_compile=None) -> str:
         """As PathTracer.warm: the compiled sampler is loaded as the worker starts, not in its first unit."""
         rng.uniform(rng.path_keys(0, 0, np.zeros(1, np.int64), np.zeros(1, np.int64)), 0)
+        return "loaded"
 
     def trace(self, unit: WorkUnit) -> TileResult:
         t0 = time.perf_counter()

@@ -246,6 +246,31 @@ def test_silence_names_one_actor_holding_work_once_it_is_far_longer_than_a_unit(
     assert len(hung) == 1 and hung[0] in troupe.master.outstanding()
 
 
+def test_an_actor_that_says_it_compiles_is_waited_for_beyond_the_loading_limit_and_not_for_ever():
+    from troupe.backend.frame.master import COMPILE_SILENCE_LIMIT
+
+    now = [0.0]
+    troupe = Troupe(2, seed=1, clock=lambda: now[0])
+    troupe.actors["actor-0"].announce_compiling()  # as a worker whose host has no kernels does, before its loop
+    troupe.start()
+    troupe.master.receive(0.0)
+    troupe.master.event_loop(counter=1)
+    assert troupe.master.compiling == {"actor-0"}
+    troupe.actors["actor-1"].receive(0.0)
+    troupe.actors["actor-1"].event_loop(counter=1)  # its HELLO
+    troupe.master.receive(0.0)
+    troupe.master.event_loop(counter=1)
+    now[0] = 120.0  # far past the loading limit: actor-1 is ready, actor-0 still compiling
+    assert troupe.master.phase == "loading" and troupe.master.silent(floor=10.0) == []
+    now[0] = COMPILE_SILENCE_LIMIT + 1.0
+    assert troupe.master.silent(floor=10.0) == ["actor-0"]
+    now[0] = 130.0
+    troupe.actors["actor-0"].receive(0.0)
+    troupe.actors["actor-0"].event_loop(counter=1)  # done compiling: its HELLO ends the wait
+    troupe.run()
+    assert troupe.master.phase == "done" and troupe.master.compiling == set()
+
+
 def test_render_settings_cross_the_wire_with_their_sampler_and_features():
     from troupe.backend.frame.payloads import PayloadError, settings_from_wire, settings_to_wire
 

@@ -32,7 +32,7 @@ from troupe.protocol import (
 from troupe.protocol import wire
 
 T = MessageType
-BOOKKEEPING = [T.TILE, T.TERMINATE_REQUEST, T.TERMINATE_ACK, T.FRAME_DONE, T.HELLO, T.STATS, T.ERROR]
+BOOKKEEPING = [T.TILE, T.TERMINATE_REQUEST, T.TERMINATE_ACK, T.FRAME_DONE, T.HELLO, T.STATS, T.ERROR, T.COMPILING]
 
 
 class DequeChannel:
@@ -311,7 +311,8 @@ def test_an_actor_survives_bad_bytes_and_then_handles_a_good_message(caplog):
         actor.event_loop(counter=1)
     assert actor.counters["bad_messages"] == len(garbage)
     assert actor.log == [("RAY", "after")]
-    assert any("from actor-4" in r.getMessage() and "protocol version 7" in r.getMessage() for r in caplog.records)
+    assert any("from actor-4" in r.getMessage() and f"protocol version {PROTOCOL_VERSION + 6}" in r.getMessage()
+               for r in caplog.records)
 
 
 # --- Wire format ----------------------------------------------------------------------------------------------

@@ -21,6 +21,7 @@ and the engine's observations of its actors) and `_troupe_broken`. Liveness verd
 from __future__ import annotations
 
 import importlib
+import logging
 import threading
 import time
 from dataclasses import dataclass, field
@@ -31,6 +32,8 @@ from ..frame.master import (SAMPLES_PER_UNIT, TILE_SIZE, Master, RenderCancelled
 from ..frame.rasterizer import Rasterizer
 from ..frame.result import RenderResult, frame_result
 from ..render.work import RenderSettings, TileResult, WorkUnit
+
+log = logging.getLogger(__name__)
 from ..scene.scene_data import SceneData
 
 DEFAULT_TRACER = "troupe.backend.render.tracer:PathTracer"
@@ -167,8 +170,18 @@ def load_object(spec: str):
     return getattr(importlib.import_module(module), attribute)
 
 
-def warm_tracer(factory) -> None:
-    """Lets a tracer that compiles (see PathTracer.warm) do so as its worker starts, not in its first unit."""
+def warm_tracer(factory, kernels: bytes | None = None, on_compile: Callable[[], None] | None = None) -> str | None:
+    """Lets a tracer that compiles (see PathTracer.warm) do so as its worker starts, not in its first unit: from
+    `kernels` (another host's bundle) where they fit this host, else compiled here after `on_compile()`. Returns
+    where the kernels came from (None for a tracer that does not compile)."""
     warm = getattr(factory, "warm", None)
-    if warm is not None:
-        warm()
+    if warm is None:
+        return None
+    start = time.perf_counter()
+    source = warm(kernels=kernels, on_compile=on_compile)
+    log.info("kernels %s in %.2f s", KERNEL_SOURCES.get(source, source), time.perf_counter() - start)
+    return source
+
+
+KERNEL_SOURCES = {"cache": "loaded from this host's cache", "bundle": "installed from another host's bundle",
+                  "compiled": "compiled on this host", "loaded": "already loaded"}

@@ -46,6 +46,7 @@ from .pipes import PipeReader, PipeWriter, Post
 from ..frame.master import DEFAULT_HOPS, SILENCE_FACTOR, SILENCE_FLOOR, Master
 from ..frame.payloads import group_arrays, group_digests, scene_digest
 from ..frame.rendering_actor import RenderingActor, neighbour_table
+from ..render.jit import KERNEL_CACHE
 from ..scene.scene_data import SceneData
 
 log = logging.getLogger(__name__)
@@ -159,12 +160,18 @@ def _worker_main(name: str, readers: dict, writers: dict, neighbours: list[str],
         endpoint = faults.endpoint(name)
         channels, inbox = endpoint.wrap(channels), endpoint.inbox(inbox)
     factory = load_object(tracer)
-    warm_tracer(factory)
     actor = RenderingActor(name, channels, inbox, neighbours=neighbours, tracer_factory=factory,
                            open_scene=SharedSceneOpener())
     actor.peers.update(channels)
+    # The engine compiled the kernels before it started the workers; should they still be missing (a cache
+    # folder cleared meanwhile), the master hears that this worker compiles instead of taking it as silent.
+    warm_tracer(factory, on_compile=actor.announce_compiling)
     actor.event_loop()
     post.flush(time.monotonic() + _STOP_GRACE)  # what the last handlers sent (STATS, say) is still on its way
+
+
+def _say_compiling() -> None:
+    log.warning("compiling the tracer for this host, once (its kernels are not in %s yet)", KERNEL_CACHE)
 
 
 def peer_pairs(table: dict[str, list[str]], hops: int) -> set[tuple[str, str]]:
@@ -254,6 +261,7 @@ class LocalEngine(HostedEngine):
         self._shared: list[SharedGroup] = []  # the blocks of the scene last placed
         self._master: Master | None = None
         self._faults: Faults | None = None  # what TROUPE_FAULTS asked for when the workers started
+        self.kernels: str | None = None  # where this host's kernels came from (see warm_tracer)
         self._previous_sigterm = None
         self._finalizer = weakref.finalize(self, _shutdown, self._processes, self._transport, self._shared)
 
@@ -347,7 +355,7 @@ class LocalEngine(HostedEngine):
         # A host that has never run this version of the tracer compiles it here, while the workers start: in them,
         # one would compile and the rest wait on the compile lock, all silent for longer than a frame's loading may
         # take (a minute or more on a slow or busy host). Once compiled, this only loads the cached kernels.
-        warm_tracer(load_object(self.tracer))
+        self.kernels = warm_tracer(load_object(self.tracer), on_compile=_say_compiling)
         self._reported_dead: set[str] = set()
         self._silenced: set[str] = set()  # the workers this engine stopped because the master found them silent
         self._next_check = 0.0

@@ -52,6 +52,8 @@ from ..frame.master import DEFAULT_HOPS, SILENCE_FACTOR, SILENCE_FLOOR, Master
 from ..frame.payloads import group_arrays, group_digests, scene_digest
 from .ray_hosting import ActorHost, RayChannel, host_versions
 from ..frame.rendering_actor import neighbour_table
+from ..render import kernel_files
+from ..render.kernel_files import host_key
 from ..scene.scene_data import SceneData
 
 log = logging.getLogger(__name__)
@@ -180,9 +182,10 @@ class RayEngine(HostedEngine):
                  topology: str = "auto", hops: int = DEFAULT_HOPS, heartbeat_timeout: float = HEARTBEAT_TIMEOUT,
                  stall_timeout: float | None = None, runtime_env: dict | None = None,
                  start_timeout: float = _START_TIMEOUT, strict_versions: bool = False,
-                 silence_floor: float = SILENCE_FLOOR):
+                 silence_floor: float = SILENCE_FLOOR, ship_kernels: bool = True):
         """`strict_versions`: refuse hosts whose numpy, numba, Embree or CPU instruction set differ from this
-        master's, instead of warning (see check_versions)."""
+        master's, instead of warning (see check_versions). `ship_kernels`: give the hosts whose kernel key is this
+        host's its compiled kernels, so that they need not compile (see render/kernel_files.py)."""
         super().__init__()
         if actors is not None and actors < 1:
             raise ValueError(f"actors must be at least 1, not {actors}")
@@ -191,7 +194,7 @@ class RayEngine(HostedEngine):
         self.address, self.requested_actors = address, actors
         self.tracer, self.topology, self.hops = tracer, topology, hops
         self.heartbeat_timeout, self.stall_timeout = heartbeat_timeout, stall_timeout
-        self.silence_floor = silence_floor
+        self.silence_floor, self.ship_kernels = silence_floor, ship_kernels
         self._poll_wait = heartbeat_timeout / HEARTBEATS_PER_TIMEOUT
         # Between two messages the master waits in `_gather` for the actors' polls, which answer at least every
         # poll wait: waking up more often would find nothing new.
@@ -288,10 +291,13 @@ class RayEngine(HostedEngine):
             # Neighbours on the ring are, as far as possible, on the same host: most steals stay local.
             ring = sorted(names, key=lambda n: (self._where[n]["node"], int(n.split("-")[1])))
             table = neighbour_table(ring, self.topology)
+            bundle = self._kernel_bundle()
             now = time.monotonic()
             for name in names:
-                self._runs[name] = self._hosts[name].run.remote(self._hosts, table[name],
-                                                                *((faults.spec, faults.seed) if faults else ()))
+                fits = bundle is not None and self._where[name].get("kernels") == host_key()
+                self._runs[name] = self._hosts[name].run.remote(
+                    self._hosts, table[name], *((faults.spec, faults.seed) if faults else (None, 0)),
+                    bundle if fits else None)
                 self._polls[name] = _Poll(self._hosts[name].collect.remote(self._poll_wait), now)
         except BaseException:
             self._stop_actors()
@@ -303,6 +309,14 @@ class RayEngine(HostedEngine):
         self._master = Master(channels, inbox)
         self._reported = set()
         self._held = {}
+
+    def _kernel_bundle(self):
+        """This host's compiled kernels in the object store, for the hosts of the same key (None if this host has
+        none, or the engine was told not to ship them)."""
+        if not self.ship_kernels:
+            return None
+        data = kernel_files.bundle()
+        return None if data is None else ray.put(data)
 
     # --- rendering ---
     def _troupe_broken(self) -> bool:

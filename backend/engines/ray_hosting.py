@@ -41,6 +41,7 @@ from troupe.protocol import PROTOCOL_VERSION, decode
 from .faults import Faults
 from .engine import load_object, warm_tracer
 from ..frame.rendering_actor import RenderingActor
+from ..render.kernel_files import host_key
 from ..scene.scene_data import SceneData
 
 # How long the master's poll, once it has a message, waits for more while the event loop still has queued work (a
@@ -142,6 +143,7 @@ class ActorHost:
         # The heartbeat's view of the event loop: when the handler now running started (None while the loop
         # waits for mail or has not started).
         self._busy_since: float | None = None
+        self.kernels: dict | None = None
 
     @ray.method(concurrency_group="mail")
     def deliver(self, data: bytes) -> None:
@@ -171,13 +173,21 @@ class ActorHost:
     @ray.method(concurrency_group="control")
     def versions(self) -> dict:
         return {**host_versions(), "host": socket.gethostname(), "ip": ray.util.get_node_ip_address(),
-                "node": ray.get_runtime_context().get_node_id(), "pid": os.getpid()}
+                "node": ray.get_runtime_context().get_node_id(), "pid": os.getpid(), "kernels": host_key()}
+
+    @ray.method(concurrency_group="control")
+    def kernel_source(self) -> dict | None:
+        """Where this actor's kernels came from and how long they took: {"source", "seconds"} once it has them."""
+        return self.kernels
 
     @ray.method(concurrency_group="loop")
-    def run(self, peers: dict, neighbours: list[str], faults_spec: str | None = None, faults_seed: int = 0) -> dict:
+    def run(self, peers: dict, neighbours: list[str], faults_spec: str | None = None, faults_seed: int = 0,
+            kernels: bytes | None = None) -> dict:
         """Run the actor's event loop until SHUTDOWN. `peers` maps actor names to ActorHost handles; the faults
         that the master's TROUPE_FAULTS asked for (as its text and seed: nothing of ours crosses a host pickled)
-        are injected into what this actor sends. Returns the actor's counters."""
+        are injected into what this actor sends; `kernels`, the master's bundle of compiled kernels (see
+        render/kernel_files.py), is installed if this host has none of its own and the bundle fits it. Returns the
+        actor's counters."""
         faults = Faults.parse(faults_spec, faults_seed)
         channels = {name: RayChannel(handle) for name, handle in peers.items() if name != self.name}
         channels["master"] = self._outbox
@@ -186,10 +196,13 @@ class ActorHost:
             endpoint = faults.endpoint(self.name)
             channels, inbox = endpoint.wrap(channels), endpoint.inbox(inbox)
         factory = load_object(self._tracer)
-        warm_tracer(factory)  # while the mail already queues up
         self._actor = RenderingActor(self.name, channels, inbox, neighbours=neighbours,
                                      tracer_factory=factory, open_scene=self._open_scene)
         self._actor.peers.update(channels)
+        start = time.perf_counter()
+        # While the mail already queues up; a host that must compile tells the master, which then waits for it.
+        source = warm_tracer(factory, kernels, on_compile=self._actor.announce_compiling)
+        self.kernels = {"source": source, "seconds": time.perf_counter() - start}
         self._actor.event_loop()
         return dict(self._actor.counters)
 

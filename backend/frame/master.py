@@ -57,6 +57,9 @@ STALL_FLOOR = 60.0
 # Before its HELLO an actor may still be starting (a new process imports and loads its compiled kernels) and loads
 # the scene and builds its BVH: it is given at least this long.
 LOADING_SILENCE_FLOOR = 10.0
+# An actor that said COMPILING is given this long before it is taken as silent: the slowest cold compile measured
+# (a busy 2-core host, before the kernels were made to compile in seconds) took under three minutes.
+COMPILE_SILENCE_LIMIT = 600.0
 
 
 def plan_frame(settings: RenderSettings, frame: int, first_id: int = 0, tile: int = TILE_SIZE,
@@ -143,6 +146,7 @@ class Master(Actor):
                  clock: Callable[[], float] = time.perf_counter):
         super().__init__(name, channels, inbox, clock=clock)
         self.phase = "idle"
+        self.compiling: set[str] = set()  # actors that said COMPILING and have said nothing since
 
     def start(self, *, render_id: int, frame: int, actors: list[str], settings: RenderSettings, scene_hash: str,
               scene: dict, units: list[WorkUnit], steal: bool = True, hops: int = DEFAULT_HOPS,
@@ -197,7 +201,8 @@ class Master(Actor):
     def silent(self, floor: float = SILENCE_FLOOR) -> list[str]:
         """The actor taken as hung, if any, for the host to stop and report lost: of the live actors that the
         frame waits on (for a HELLO, a request to terminate or STATS) and have sent nothing for longer than
-        max(floor, SILENCE_FACTOR × the slowest unit so far) — while loading, max(floor, LOADING_SILENCE_FLOOR) —
+        max(floor, SILENCE_FACTOR × the slowest unit so far) — while loading, max(floor, LOADING_SILENCE_FLOOR); for an
+        actor that said COMPILING and nothing since, COMPILE_SILENCE_LIMIT —
         the longest silent one that was issued outstanding units, else the longest silent one. One at a time,
         because a thief waiting for a hung victim's answer is silent too; the new round that the loss opens frees
         it."""
@@ -207,7 +212,7 @@ class Master(Actor):
         limit = self.silence_limit(floor)
         now = self._clock()
         quiet = {a: now - self.heard.get(a, now) for a in self.live if a not in waited_for}
-        quiet = {a: q for a, q in quiet.items() if q > limit}
+        quiet = {a: q for a, q in quiet.items() if q > (COMPILE_SILENCE_LIMIT if a in self.compiling else limit)}
         holders = set(self.holder.values())
         suspects = [a for a in quiet if a in holders] or list(quiet)
         return [max(suspects, key=quiet.get)] if suspects else []
@@ -264,8 +269,15 @@ class Master(Actor):
         return self.trace_ended - self.trace_started
 
     # --- loading ---
+    @method(M.COMPILING)
+    def on_compiling(self, msg) -> None:
+        self.compiling.add(msg.sender)
+        if self.phase != "idle":
+            self.heard[msg.sender] = self._clock()
+
     @method(M.HELLO)
     def on_hello(self, msg) -> None:
+        self.compiling.discard(msg.sender)
         p = msg.payload
         if self.phase != "loading" or not isinstance(p, dict) or not _is(p.get("render"), self.render_id):
             return  # a reply to an earlier render's SCENE

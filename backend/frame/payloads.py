@@ -19,6 +19,7 @@ running. The shapes, by message type:
     TERMINATE_ACK      {"frame"}
     STATS              see `RenderingActor` (per-actor counters of one frame)
     ERROR              {"actor", "type", "error", "fatal", ...}
+    COMPILING          {}: the actor compiles the tracer (a host that has none of its kernels) before it reads its mail
 """
 from __future__ import annotations
 

@@ -121,6 +121,10 @@ class RenderingActor(Actor):
         self._tickets = 0
         self._reset_frame()
 
+    def announce_compiling(self) -> None:
+        """Tell the master that this actor compiles the tracer before it reads its mail (see Master.on_compiling)."""
+        self.send("master", M.COMPILING, {})
+
     # --- scene ---
     @method(M.SCENE)
     def on_scene(self, msg) -> None:

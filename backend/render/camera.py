@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..scene.scene_data import Camera
-from .jit import njit
+from .jit import leaf, njit
 from .sampling import disk
 
 # Columns of the camera row: the rotation (row-major 3×3), the origin, the film's half extents at distance 1 and
@@ -47,7 +47,7 @@ class CameraRays:
                              np.ascontiguousarray(u_pixel, np.float64), np.ascontiguousarray(u_lens, np.float64))
 
 
-@njit(inline="always")
+@leaf
 def generate1(row, px, py, u1, u2, l1, l2):
     """One camera ray: origin, unit direction, and the distances to the near and far clipping planes."""
     x = (2.0 * (px + u1) / row[WIDTH] - 1.0) * row[TAN_X] + row[SHIFT_X]

@@ -28,7 +28,7 @@ import llvmlite.binding
 import numba
 import numpy as np
 
-from .jit import njit
+from .jit import leaf, njit
 
 # Where the wheel repair tools put a wheel's own libraries: auditwheel and delvewheel in `<package>.libs` beside the
 # package, delocate in `<package>/.dylibs`. Only the Linux layout has been seen on a host; the others follow
@@ -202,7 +202,7 @@ def ray_scratch() -> tuple[np.ndarray, np.ndarray]:
     return floats, floats.view(np.uint32)
 
 
-@njit(inline="always")
+@leaf
 def _write_ray(scratch, ox, oy, oz, dx, dy, dz, tnear, tfar):
     floats, words = scratch
     floats[ORG_X], floats[ORG_Y], floats[ORG_Z], floats[TNEAR] = ox, oy, oz, tnear
@@ -213,7 +213,7 @@ def _write_ray(scratch, ox, oy, oz, dx, dy, dz, tnear, tfar):
     words[HIT_GEOM_ID] = words[HIT_INST_ID] = words[HIT_INST_PRIM_ID] = RTC_INVALID_GEOMETRY_ID
 
 
-@njit(inline="always")
+@leaf
 def intersect(scene_handle, scratch, ox, oy, oz, dx, dy, dz, tnear, tfar):
     """(t, triangle index, u, v) of the nearest hit in [tnear, tfar]; (inf, -1, 0, 0) on a miss."""
     floats, words = scratch
@@ -224,7 +224,7 @@ def intersect(scene_handle, scratch, ox, oy, oz, dx, dy, dz, tnear, tfar):
     return floats[TFAR], np.int64(words[HIT_PRIM_ID]), floats[HIT_U], floats[HIT_V]
 
 
-@njit(inline="always")
+@leaf
 def occluded(scene_handle, scratch, ox, oy, oz, dx, dy, dz, tnear, tfar):
     """Whether anything lies on the ray between tnear and tfar."""
     floats, _ = scratch

@@ -23,7 +23,7 @@ from . import rng, shading, sobol
 from .bsdfs import surface, thin_dielectric
 from .camera import HEIGHT, LENS_RADIUS, TAN_Y, generate1
 from .embree import intersect, occluded
-from .jit import njit
+from .jit import leaf, njit
 from .lights import emissive_mesh, light_set
 from .lights.base import PMF
 from .sampling import basis, power_heuristic
@@ -38,21 +38,21 @@ LIGHT_CHOICE, LIGHT_POINT, LOBE, DIRECTION, ROULETTE = 0, 1, 3, 4, 6
 MIS, BSDF_ONLY, LIGHT_ONLY = 0, 1, 2  # how emitters are found (see PathTracer)
 
 
-@njit
+@leaf(inline=False)
 def draw1(sampler, key0, key1, dim):
     if sampler == rng.SOBOL:
         return sobol.point1(key0, key1, dim)
     return rng.independent(key0, key1, dim)
 
 
-@njit
+@leaf(inline=False)
 def draw2(sampler, key0, key1, dim):
     if sampler == rng.SOBOL:
         return sobol.point2(key0, key1, dim)
     return rng.independent(key0, key1, dim), rng.independent(key0, key1, dim + 1)
 
 
-@njit(inline="always")
+@leaf
 def emission_weight(strategy, bsdf_pdf, light_pdf):
     """The weight of an emitter that a ray hit; camera rays (bsdf_pdf 0) see emitters at full weight."""
     if strategy == BSDF_ONLY:
@@ -64,7 +64,7 @@ def emission_weight(strategy, bsdf_pdf, light_pdf):
     return power_heuristic(bsdf_pdf, light_pdf)
 
 
-@njit
+@leaf(inline=False)
 def cut_away1(material_ids, textures, prim, bu, bv):
     """Whether the hit lies in a cut-out's masked part: its opacity texture below the material's
     opacityThreshold (read at the finest level: a mask is not blurred by distance)."""
@@ -76,7 +76,7 @@ def cut_away1(material_ids, textures, prim, bu, bv):
     return shading.opacity1(textures, m, s, t, 0.0) < threshold
 
 
-@njit
+@leaf(inline=False)
 def first_hit1(scene, scratch, material_ids, textures, epsilon, ox, oy, oz, dx, dy, dz, t_max):
     """The nearest hit along the ray that no cut-out masks away: (t, prim, bu, bv, intersection rays cast). Only
     scenes with cut-outs call it: the others call Embree directly (and `occluded` for shadows)."""
@@ -90,7 +90,7 @@ def first_hit1(scene, scratch, material_ids, textures, epsilon, ox, oy, oz, dx, 
         t_min = t + epsilon
 
 
-@njit(inline="always")
+@leaf
 def facing_normal1(face_normals, vertex_normals, smooth, prim, bu, bv, dx, dy, dz):
     """The facet's normal turned towards the ray's origin, and the shading normal turned to agree with it."""
     gx, gy, gz = face_normals[prim, 0], face_normals[prim, 1], face_normals[prim, 2]
@@ -110,7 +110,7 @@ def facing_normal1(face_normals, vertex_normals, smooth, prim, bu, bv, dx, dy, d
     return gx, gy, gz, sx / length, sy / length, sz / length
 
 
-@njit
+@leaf(inline=False)
 def shadow_transmittance1(scene, scratch, face_normals, vertex_normals, smooth, material_ids, materials, textures,
                           any_cutout, epsilon, ox, oy, oz, dx, dy, dz, t_max):
     """What of a light sample's radiance reaches o along d: (r, g, b, intersection rays cast). Cut-away parts of

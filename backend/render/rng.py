@@ -14,7 +14,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from .jit import njit
+from .jit import leaf, njit
 
 GOLDEN = 0x9E3779B97F4A7C15
 _GOLDEN = np.uint64(GOLDEN)
@@ -26,7 +26,7 @@ _TO_UNIT = 1.0 / float(1 << 53)
 INDEPENDENT, SOBOL = 0, 1  # the samplers, as the kernel is told
 
 
-@njit(inline="always")
+@leaf
 def mix(x):
     """SplitMix64's finaliser: a bijection of uint64 whose every output bit depends on every input bit."""
     x = (x ^ (x >> _S30)) * _M1
@@ -34,7 +34,7 @@ def mix(x):
     return x ^ (x >> _S31)
 
 
-@njit(inline="always")
+@leaf
 def reverse32(x):
     """A 32-bit word's bits in reverse order (taken and returned as uint64)."""
     x = ((x >> np.uint64(1)) & np.uint64(0x55555555)) | ((x & np.uint64(0x55555555)) << np.uint64(1))
@@ -44,25 +44,25 @@ def reverse32(x):
     return ((x >> np.uint64(16)) | (x << np.uint64(16))) & _LOW32
 
 
-@njit
+@leaf(inline=False)
 def frame_head(seed, frame):
     """The hash of (seed, frame) that every pixel's key starts from."""
     return mix((np.uint64(seed) * _GOLDEN + np.uint64(frame)))
 
 
-@njit(inline="always")
+@leaf
 def pixel_hash(head, pixel):
     return mix(np.uint64(head) ^ (np.uint64(pixel) * _GOLDEN))
 
 
-@njit(inline="always")
+@leaf
 def sample_word(sample):
     """The second counter of a key: the sample index (< 2^32) with its 32 bits reversed, the order in which
     `sobol`'s scrambles take it."""
     return reverse32(np.uint64(sample))
 
 
-@njit(inline="always")
+@leaf
 def independent(key0, key1, dim):
     """An independent uniform number in [0, 1) for dimension `dim` of the path with key (key0, key1)."""
     path = mix(key0 ^ (key1 + _M1))

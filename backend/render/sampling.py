@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .jit import njit
+from .jit import leaf, njit
 
 INV_PI = 1.0 / np.pi
 
@@ -22,14 +22,14 @@ def luminance(rgb: np.ndarray) -> np.ndarray:
     return rgb @ np.array([0.2126, 0.7152, 0.0722])
 
 
-@njit(inline="always")
+@leaf
 def cos_sin(phi):
     """cos φ and sin φ in single precision, a direction's accuracy (about 1e-7), at half the cost of double's."""
     angle = np.float32(phi)
     return float(np.cos(angle)), float(np.sin(angle))
 
 
-@njit
+@leaf(inline=False)
 def disk(u1, u2):
     """Shirley–Chiu concentric map of the unit square to the unit disk."""
     a, b = 2.0 * u1 - 1.0, 2.0 * u2 - 1.0
@@ -43,7 +43,7 @@ def disk(u1, u2):
     return r * c, r * s
 
 
-@njit(inline="always")
+@leaf
 def cosine_hemisphere(u1, u2):
     """A cosine-weighted direction about +z (Malley's method on the polar map: independent samples gain nothing
     from the concentric map's lower distortion)."""
@@ -51,14 +51,14 @@ def cosine_hemisphere(u1, u2):
     return r * c, r * s, np.sqrt(max(0.0, 1.0 - u1))
 
 
-@njit
+@leaf(inline=False)
 def uniform_sphere(u1, u2):
     z = 1.0 - 2.0 * u1
     r, (c, s) = np.sqrt(max(0.0, 1.0 - z * z)), cos_sin(2.0 * np.pi * u2)
     return r * c, r * s, z
 
 
-@njit
+@leaf(inline=False)
 def uniform_cone(u1, u2, cos_max):
     """A direction within angle acos(cos_max) of +z, uniform in solid angle."""
     z = 1.0 - u1 * (1.0 - cos_max)
@@ -66,14 +66,14 @@ def uniform_cone(u1, u2, cos_max):
     return r * c, r * s, z
 
 
-@njit(inline="always")
+@leaf
 def triangle(u1, u2):
     """Uniform barycentrics (b1, b2) of the second and third vertex of a triangle."""
     root = np.sqrt(u1)
     return 1.0 - root, u2 * root
 
 
-@njit(inline="always")
+@leaf
 def basis(nx, ny, nz):
     """Two unit tangents completing the unit normal n (Duff et al. 2017)."""
     sign = 1.0 if nz >= 0.0 else -1.0
@@ -82,14 +82,14 @@ def basis(nx, ny, nz):
     return 1.0 + sign * nx * nx * a, sign * b, -sign * nx, b, sign + ny * ny * a, -ny
 
 
-@njit(inline="always")
+@leaf
 def power_heuristic(pdf_a, pdf_b):
     a2 = pdf_a * pdf_a
     total = a2 + pdf_b * pdf_b
     return a2 / total if total > 0.0 else 0.0
 
 
-@njit(inline="always")
+@leaf
 def sample_discrete(cdf, u):
     """The index i with cdf[i−1] <= u < cdf[i] (the last one where u reaches past the end)."""
     return min(np.searchsorted(cdf, u, side="right"), len(cdf) - 1)

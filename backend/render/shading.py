@@ -26,7 +26,7 @@ from ..scene.texture_bindings import (BASE_COLOR, BINDING, CHANNELS, EMISSION, I
                                       OUTPUT, ROUGHNESS, SCALE, BIAS, ST, WRAP_S, WRAP_T)
 from . import texture
 from .bsdfs import surface
-from .jit import njit
+from .jit import leaf
 
 # Columns of `texture_frames`: each triangle's tangent (unit, world space), the sign of its bitangent, and the
 # scale from world lengths to st lengths on it.
@@ -100,14 +100,14 @@ def texture_frames(triangles: np.ndarray, texcoords: np.ndarray | None) -> np.nd
     return np.ascontiguousarray(np.concatenate([tangent, handedness[:, None], st_per_world[:, None]], axis=1))
 
 
-@njit(inline="always")
+@leaf
 def hit_st1(texcoords, prim, bu, bv):
     b0 = 1.0 - bu - bv
     return (b0 * texcoords[prim, 0, 0] + bu * texcoords[prim, 1, 0] + bv * texcoords[prim, 2, 0],
             b0 * texcoords[prim, 0, 1] + bu * texcoords[prim, 1, 1] + bv * texcoords[prim, 2, 1])
 
 
-@njit(inline="always")
+@leaf
 def value1(textures, m, channel, s, t, footprint):
     """Input `channel` of material m from its texture at the mesh's (s, t): (r, g, b) of the chosen output,
     scaled and biased; a single-channel output in all three. `textures`: the scene's KernelTextures."""
@@ -134,7 +134,7 @@ def value1(textures, m, channel, s, t, footprint):
     return x, x, x
 
 
-@njit(inline="always")
+@leaf
 def textured_row1(materials, m, textures, s, t, footprint):
     """Fill textures.row[0] with material m as its textures make it at (s, t): its base colour, roughness and
     metallic, and, for a glass (no cut-out threshold), its transmission from opacity. The caller then shades with
@@ -159,18 +159,18 @@ def textured_row1(materials, m, textures, s, t, footprint):
     surface.derive1(row, 0)
 
 
-@njit
+@leaf(inline=False)
 def emission1(textures, m, s, t, footprint):
     r, g, b = value1(textures, m, EMISSION, s, t, footprint)
     return max(r, 0.0), max(g, 0.0), max(b, 0.0)
 
 
-@njit
+@leaf(inline=False)
 def opacity1(textures, m, s, t, footprint):
     return value1(textures, m, OPACITY, s, t, footprint)[0]
 
 
-@njit(inline="always")
+@leaf
 def normal_mapped1(textures, m, prim, s, t, footprint, nx, ny, nz):
     """The shading normal (nx, ny, nz) bent by the material's tangent-space normal map at (s, t)."""
     frames = textures.frames
@@ -193,7 +193,7 @@ def normal_mapped1(textures, m, prim, s, t, footprint, nx, ny, nz):
     return px / length, py / length, pz / length
 
 
-@njit(inline="always")
+@leaf
 def shade_textured1(materials, m, textures, prim, bu, bv, footprint, nx, ny, nz):
     """Material m as its textures make it at the hit (in textures.row[0]) and the shading normal (nx, ny, nz) bent
     by its normal map, if it has one. Not inlined: scenes without textures keep a small kernel loop."""

@@ -18,7 +18,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from .jit import njit
+from .jit import leaf, njit
 from .rng import mix, reverse32, split_rows
 
 _LOW32 = np.uint64(0xFFFFFFFF)
@@ -26,7 +26,7 @@ _DIMENSION_STEP = np.uint64(0xD1B54A32D192ED03)  # an odd constant, so each dime
 _TO_UNIT = 1.0 / float(1 << 32)
 
 
-@njit(inline="always")
+@leaf
 def _laine_karras(x):
     """A bijection of 32-bit words (x already offset by its seed) whose output bit r depends only on input bits
     <= r: the nested uniform scramble, applied to bit-reversed values."""
@@ -36,7 +36,7 @@ def _laine_karras(x):
     return (x ^ (x * np.uint64(0x8D22F6E6))) & _LOW32
 
 
-@njit(inline="always")
+@leaf
 def _second_seed(seed):
     out = ((seed ^ np.uint64(0x9E3779B1)) * np.uint64(0x85EBCA6B)) & _LOW32
     out ^= out >> np.uint64(16)
@@ -44,7 +44,7 @@ def _second_seed(seed):
     return out ^ (out >> np.uint64(13))
 
 
-@njit(inline="always")
+@leaf
 def _scrambled_index(key0, key1, dim):
     """The sample's index in the pixel's shuffled order, and the scramble seed of the first coordinate: both from
     the pixel's hash and the dimension only (the key holds the index already reversed, see rng.sample_word)."""
@@ -53,7 +53,7 @@ def _scrambled_index(key0, key1, dim):
     return index, bits >> np.uint64(32)
 
 
-@njit(inline="always")
+@leaf
 def point1(key0, key1, dim):
     """A stratified uniform number in [0, 1) for dimension `dim`."""
     index, seed_x = _scrambled_index(key0, key1, dim)
@@ -61,7 +61,7 @@ def point1(key0, key1, dim):
     return float(reverse32(_laine_karras((index + seed_x) & _LOW32))) * _TO_UNIT
 
 
-@njit(inline="always")
+@leaf
 def point2(key0, key1, dim):
     """Dimensions `dim` and `dim + 1` as one stratified 2D point; its x is point1(key0, key1, dim)."""
     index, seed_x = _scrambled_index(key0, key1, dim)

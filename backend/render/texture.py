@@ -14,10 +14,10 @@ from __future__ import annotations
 import numpy as np
 
 from ..scene.texture_bindings import WRAP_CLAMP, WRAP_MIRROR, WRAP_REPEAT
-from .jit import njit
+from .jit import leaf, njit
 
 
-@njit(inline="always")
+@leaf
 def _wrap(i, size, mode):
     """The texel index that index i outside [0, size) reads under `mode`; -1 where it reads transparent black."""
     if 0 <= i < size:
@@ -32,7 +32,7 @@ def _wrap(i, size, mode):
     return -1
 
 
-@njit(inline="always")
+@leaf
 def _bilinear(texels, table, image, level, u, v, wrap_s, wrap_t):
     offset = table[image, 1 + 3 * level]
     width = table[image, 2 + 3 * level]
@@ -58,7 +58,7 @@ def _bilinear(texels, table, image, level, u, v, wrap_s, wrap_t):
     return r, g, b, a
 
 
-@njit(inline="always")
+@leaf
 def lookup1(texels, table, image, u, v, footprint, wrap_s, wrap_t):
     """The filtered (r, g, b, a) of `image` at st = (u, v) for a footprint `footprint` wide in st units."""
     levels = table[image, 0]

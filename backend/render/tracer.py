@@ -6,11 +6,12 @@ compiled kernel. Positions and offsets are float64, and Embree gets float32 rays
 from __future__ import annotations
 
 import time
+from typing import Callable
 
 import numpy as np
 
 from ..scene.scene_data import Camera, SceneData
-from . import kernel, rng, shading
+from . import kernel, kernel_files, rng, shading
 from .bsdfs import surface
 from .camera import CameraRays
 from .embree import EmbreeScene, ray_scratch
@@ -72,7 +73,7 @@ class PathTracer:
         self.textures = shading.kernel_textures(scene, self.geometry.triangles, len(self.materials))
         # Offsets that keep secondary rays off their own surface: a fixed fraction of the scene's size, and
         # enough float32 steps for points far from the origin, so a scene renders the same at any scale or place.
-        self.epsilon = max(1e-5 * scene.extent, 4.0 * scene.magnitude * 2.0 ** -24)
+        self.epsilon = float(max(1e-5 * scene.extent, 4.0 * scene.magnitude * 2.0 ** -24))
         self.lights = LightSet(scene, 0.5 * scene.extent)
         self.camera = CameraRays(scene.camera, settings.width, settings.height)
         used = np.zeros(len(self.materials), bool)
@@ -89,16 +90,52 @@ class PathTracer:
                                  STRATEGIES[strategy], settings.features, any_specular,
                                  bool(self.lights) and strategy != "bsdf", any_cutout, any_sheet], np.int64)
         self.scratch = ray_scratch()
+        self.kernel_inputs = self._kernel_inputs()
         self.nonfinite_paths = 0
         self.ray_counts = {"intersect": 0, "occluded": 0}  # since the tracer was made, for statistics
         self.warnings = self._unsampled_path_warnings()
 
+    def _kernel_inputs(self) -> tuple:
+        """The scene's tables as the kernel takes them, before the options and the unit. Each is a read-only,
+        C-contiguous view of its kernel dtype, whether the tracer built it, a worker mapped it from shared memory or
+        a host decoded it from wire bytes: numba compiles one kernel per argument types, so any difference (a
+        writable array here, a read-only one there) would compile the kernel again inside a rendering actor."""
+        g, lights, mesh, t = self.geometry, self.lights, self.lights.mesh, self.textures
+        textures = shading.KernelTextures(
+            texcoords=frozen(t.texcoords, np.float64), frames=frozen(t.frames, np.float64),
+            masks=frozen(t.masks, np.int64), cutout=frozen(t.cutout, np.float64),
+            bindings=frozen(t.bindings, np.float64), texels=frozen(t.texels, np.float32),
+            table=frozen(t.table, np.int64), row=t.row)  # the row is the kernel's scratch: writable
+        return (np.int64(g.embree.handle), self.scratch, frozen(g.corners, np.float64),
+                frozen(g.face_normals, np.float64), frozen(g.vertex_normals, np.float64), frozen(g.smooth, np.bool_),
+                frozen(self.material_ids, np.int64), frozen(self.materials, np.float64), textures,
+                frozen(lights.table, np.float64), np.int64(lights.count), frozen(lights.cdf, np.float64),
+                np.int64(lights.area_count), np.int64(lights.infinite_count), np.float64(lights.mesh_pmf),
+                frozen(lights.environment, np.float64), frozen(mesh.slot_of, np.int64),
+                frozen(mesh.corners, np.float64), frozen(mesh.table, np.float64), frozen(mesh.cdf, np.float64),
+                frozen(self.camera.row, np.float64))
+
     @classmethod
-    def warm(cls) -> None:
-        """Compiles the kernel into this host's cache, or loads it from there, before any unit needs it: a tiny
-        unit of a one-triangle scene has the same argument types as every other, so no later unit compiles."""
+    def warm(cls, kernels: bytes | None = None, on_compile: Callable[[], None] | None = None) -> str:
+        """Makes the kernels ready in this process before any unit needs them, and says where they came from:
+        "cache" (this host's, compiled before), "bundle" (`kernels`, a bundle of another host's of the same key,
+        installed here), "compiled" (here and now, after `on_compile()`, for a caller with someone to tell) or
+        "loaded" (already in this process). A tiny unit of a one-triangle scene has the argument types of every
+        other unit (see `_kernel_inputs`), so no later unit compiles."""
+        fits = kernels is not None and kernel_files.bundle_key(kernels) == kernel_files.host_key()
+        if not kernel_files.is_warm() and not fits and on_compile is not None:
+            on_compile()  # before the lock: waiting there for another process's compile takes as long
         with compile_lock():
+            installed = fits and not kernel_files.is_warm() and kernel_files.install(kernels)
+            before = kernel.trace_unit.stats.cache_hits.copy(), kernel.trace_unit.stats.cache_misses.copy()
             cls(_one_triangle(), RenderSettings(1, 1, 1)).trace(WorkUnit(0, 0, 0, 0, 1, 1, 0, 1))
+            kernel_files.mark_warm()
+        hits, misses = kernel.trace_unit.stats.cache_hits, kernel.trace_unit.stats.cache_misses
+        if misses != before[1]:
+            return "compiled"
+        if hits != before[0]:
+            return "bundle" if installed else "cache"
+        return "loaded"
 
     def _unsampled_path_warnings(self) -> list[str]:
         scene = self.scene
@@ -122,13 +159,9 @@ class PathTracer:
         albedo = np.zeros((h, w, 3), np.float32) if features else np.zeros((1, 1, 3), np.float32)
         normal = np.zeros((h, w, 3), np.float32) if features else np.zeros((1, 1, 3), np.float32)
         self.options[2] = unit.frame
-        g, lights, mesh = self.geometry, self.lights, self.lights.mesh
         rays, shadow_rays, nonfinite = kernel.trace_unit(
-            g.embree.handle, self.scratch, g.corners, g.face_normals, g.vertex_normals, g.smooth,
-            self.material_ids, self.materials, self.textures, lights.table, lights.count, lights.cdf,
-            lights.area_count, lights.infinite_count, lights.mesh_pmf, lights.environment, mesh.slot_of,
-            mesh.corners, mesh.table, mesh.cdf, self.camera.row, self.options, self.epsilon, unit.x0, unit.y0,
-            unit.x1, unit.y1, unit.s0, unit.s1, even, odd, albedo, normal)
+            *self.kernel_inputs, self.options, self.epsilon, int(unit.x0), int(unit.y0), int(unit.x1), int(unit.y1),
+            int(unit.s0), int(unit.s1), even, odd, albedo, normal)
         self.nonfinite_paths += nonfinite
         self.ray_counts["intersect"] += rays
         self.ray_counts["occluded"] += shadow_rays
@@ -137,6 +170,13 @@ class PathTracer:
             tile.albedo, tile.normal = albedo, normal
         tile.seconds = time.perf_counter() - start
         return tile
+
+
+def frozen(array: np.ndarray, dtype) -> np.ndarray:
+    """A read-only, C-contiguous view of `array` as `dtype` (a copy only where the dtype or layout differ)."""
+    view = np.ascontiguousarray(array, dtype).view()
+    view.flags.writeable = False
+    return view
 
 
 def _one_triangle() -> SceneData:

@@ -25,17 +25,17 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..jit import njit
+from ..jit import leaf, njit
 from . import ggx
 
 
-@njit(inline="always")
+@leaf
 def relative_eta1(cos_o, eta):
     """η(far side) / η(near side) for a direction at signed cosine `cos_o` to the outward normal."""
     return eta if cos_o >= 0.0 else 1.0 / eta
 
 
-@njit(inline="always")
+@leaf
 def fresnel1(cos_i, eta):
     """Unpolarised reflectance of a direction at signed cosine `cos_i` to the outward normal (negative: inside),
     and the signed cosine of its refracted direction, on the other side; under total internal reflection F = 1
@@ -51,14 +51,14 @@ def fresnel1(cos_i, eta):
     return 0.5 * (rs * rs + rp * rp), (-ct if cos_i >= 0.0 else ct)
 
 
-@njit(inline="always")
+@leaf
 def _refract(wox, woy, woz, mx, my, mz, cos_om, cos_t, eta_rel):
     # Snell's law: the part of wo along the surface shrinks by 1 / eta_rel and turns round; cos_t is the rest.
     along = cos_om / eta_rel + cos_t
     return -wox / eta_rel + along * mx, -woy / eta_rel + along * my, -woz / eta_rel + along * mz
 
 
-@njit(inline="always")
+@leaf
 def sample_smooth1(eta, wox, woy, woz, u):
     """The mirror direction with probability F, else the refracted one: (wi, weight, transmitted). The weight is
     f cosθi / (probability of the choice): 1 for reflection, 1 / eta_rel² for transmission (radiance)."""
@@ -70,7 +70,7 @@ def sample_smooth1(eta, wox, woy, woz, u):
     return wix, wiy, wiz, 1.0 / (eta_rel * eta_rel), True
 
 
-@njit(inline="always")
+@leaf
 def _facet1(eta, wox, woy, woz, wix, wiy, wiz):
     """The outward microfacet normal (z > 0) that scatters wo into wi, and whether the scattering transmits; a
     zero normal where no facet can: the half vector of reflection, Walter's generalised one of transmission."""
@@ -88,7 +88,7 @@ def _facet1(eta, wox, woy, woz, wix, wiy, wiz):
     return mx, my, mz, transmitted
 
 
-@njit(inline="always")
+@leaf
 def eval1(tint_r, tint_g, tint_b, alpha, eta, wox, woy, woz, wix, wiy, wiz):
     """f · |cosθi|: F D G2 / (4 |cosθo|) for reflection, (1 − F) D G2 |wo·m| |wi·m| / (|cosθo| (wo·m + eta_rel
     wi·m)²) times the tint for transmission (Walter et al.'s f_t for radiance, η_o² cancelled into eta_rel)."""
@@ -107,7 +107,7 @@ def eval1(tint_r, tint_g, tint_b, alpha, eta, wox, woy, woz, wix, wiy, wiz):
     return tint_r * value, tint_g * value, tint_b * value
 
 
-@njit(inline="always")
+@leaf
 def pdf1(alpha, eta, wox, woy, woz, wix, wiy, wiz):
     """Solid-angle density of `sample1`: the visible normal's density D_wo(m) = G1 |wo·m| D / |cosθo|, times the
     chosen event's probability (F or 1 − F), times dm/dwi: 1 / (4 |wo·m|) reflected, eta_rel² |wi·m| / (wo·m +
@@ -126,7 +126,7 @@ def pdf1(alpha, eta, wox, woy, woz, wix, wiy, wiz):
     return (1.0 - f) * visible * eta_rel * eta_rel * abs(cos_im) / (denom * denom)
 
 
-@njit(inline="always")
+@leaf
 def sample1(tint_r, tint_g, tint_b, alpha, eta, wox, woy, woz, u1, u2, u3):
     """A direction, u1 and u2 choosing the visible normal and u3 reflection or transmission: (wi, weight,
     transmitted), the weight eval1 / pdf1 in closed form. The weight is zero where the scattered direction ends on

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..jit import njit
+from ..jit import leaf, njit
 from ..sampling import cos_sin
 
 # Below this alpha the lobe is a near-mirror: sampling still works, but D's peak would overflow the weights.
@@ -20,7 +20,7 @@ def alpha_from_roughness(roughness: np.ndarray) -> np.ndarray:
     return np.maximum(roughness * roughness, MIN_ALPHA)
 
 
-@njit(inline="always")
+@leaf
 def distribution1(mz, alpha):
     if mz <= 0.0:
         return 0.0
@@ -29,21 +29,21 @@ def distribution1(mz, alpha):
     return a2 / (np.pi * denom * denom)
 
 
-@njit(inline="always")
+@leaf
 def smith_lambda1(wz, alpha):
     cos2 = max(wz * wz, 1e-300)
     tan2 = max(1.0 - cos2, 0.0) / cos2
     return 0.5 * (np.sqrt(1.0 + alpha * alpha * tan2) - 1.0)
 
 
-@njit(inline="always")
+@leaf
 def schlick1(f0, cos_theta):
     m = min(max(1.0 - cos_theta, 0.0), 1.0)
     m5 = (m * m) * (m * m) * m
     return f0 + (1.0 - f0) * m5
 
 
-@njit(inline="always")
+@leaf
 def _half(wox, woy, woz, wix, wiy, wiz):
     hx, hy, hz = wox + wix, woy + wiy, woz + wiz
     length = np.sqrt(hx * hx + hy * hy + hz * hz)
@@ -52,7 +52,7 @@ def _half(wox, woy, woz, wix, wiy, wiz):
     return hx / length, hy / length, hz / length
 
 
-@njit(inline="always")
+@leaf
 def eval1(f0r, f0g, f0b, alpha, wox, woy, woz, wix, wiy, wiz):
     """f · cosθi = F D G2 / (4 cosθo); zero unless both directions are above the surface."""
     if woz <= 0.0 or wiz <= 0.0:
@@ -64,7 +64,7 @@ def eval1(f0r, f0g, f0b, alpha, wox, woy, woz, wix, wiy, wiz):
     return schlick1(f0r, cos_h) * value, schlick1(f0g, cos_h) * value, schlick1(f0b, cos_h) * value
 
 
-@njit(inline="always")
+@leaf
 def pdf1(alpha, wox, woy, woz, wix, wiy, wiz):
     """Solid-angle density of `sample1`: D_wo(wm) / (4 |wo·wm|)."""
     if woz <= 0.0 or wiz <= 0.0:
@@ -77,7 +77,7 @@ def pdf1(alpha, wox, woy, woz, wix, wiy, wiz):
     return visible / (4.0 * wo_dot_m)
 
 
-@njit(inline="always")
+@leaf
 def visible_normal1(alpha, wox, woy, woz, u1, u2):
     # Stretch the view direction to the unit-roughness configuration, sample the projected hemisphere, unstretch.
     vx, vy, vz = alpha * wox, alpha * woy, woz
@@ -103,7 +103,7 @@ def visible_normal1(alpha, wox, woy, woz, u1, u2):
     return mx / length, my / length, mz / length
 
 
-@njit(inline="always")
+@leaf
 def sample1(alpha, wox, woy, woz, u1, u2):
     mx, my, mz = visible_normal1(alpha, wox, woy, woz, u1, u2)
     c = 2.0 * (wox * mx + woy * my + woz * mz)

@@ -3,16 +3,16 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..jit import njit
+from ..jit import leaf, njit
 from ..sampling import INV_PI, cosine_hemisphere, square_to_cosine_hemisphere
 
 
-@njit(inline="always")
+@leaf
 def pdf1(wiz):
     return max(wiz, 0.0) * INV_PI
 
 
-@njit(inline="always")
+@leaf
 def sample1(u1, u2):
     return cosine_hemisphere(u1, u2)
 

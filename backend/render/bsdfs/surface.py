@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..jit import njit
+from ..jit import leaf, njit
 from ..sampling import luminance
 from . import dielectric, ggx, lambert, thin_dielectric
 
@@ -64,7 +64,7 @@ def material_table(scene) -> np.ndarray:
                                                axis=1))
 
 
-@njit(inline="always")
+@leaf
 def derive1(table, m):
     """Recompute row m's DIFFUSE, F0, ALPHA and P_SPECULAR from its BASE, METALLIC, ROUGHNESS and COAT_F0, as
     `material_table` computes them."""
@@ -83,7 +83,7 @@ def derive1(table, m):
     table[m, P_SPECULAR] = w_spec / total if total > 0.0 else 0.0
 
 
-@njit(inline="always")
+@leaf
 def diffuse_albedo1(table, m, woz, wiz):
     """The Lambertian albedo left after the coat's Fresnel reflection on the way in and on the way out."""
     r, g, b = table[m, DIFFUSE], table[m, DIFFUSE + 1], table[m, DIFFUSE + 2]
@@ -98,7 +98,7 @@ def diffuse_albedo1(table, m, woz, wiz):
     return r, g, b
 
 
-@njit(inline="always")
+@leaf
 def eval1(table, m, wox, woy, woz, wix, wiy, wiz):
     """f · cosθi of both lobes."""
     cos_i = lambert.pdf1(wiz)
@@ -111,7 +111,7 @@ def eval1(table, m, wox, woy, woz, wix, wiy, wiz):
     return r, g, b
 
 
-@njit(inline="always")
+@leaf
 def pdf1(table, m, wox, woy, woz, wix, wiy, wiz):
     """The density of `sample1`: both lobes count, for MIS and for the weight."""
     p = table[m, P_SPECULAR]
@@ -121,7 +121,7 @@ def pdf1(table, m, wox, woy, woz, wix, wiy, wiz):
     return density
 
 
-@njit(inline="always")
+@leaf
 def sample1(table, m, wox, woy, woz, u_lobe, u1, u2):
     """A direction from the lobe mixture; `u_lobe` chooses the lobe."""
     if u_lobe < table[m, P_SPECULAR]:
@@ -129,19 +129,19 @@ def sample1(table, m, wox, woy, woz, u_lobe, u1, u2):
     return lambert.sample1(u1, u2)
 
 
-@njit(inline="always")
+@leaf
 def crossing_eta1(table, m, entering):
     """The relative index of refraction of a path that enters the material's medium (or leaves it)."""
     return table[m, ETA] if entering else 1.0 / table[m, ETA]
 
 
-@njit(inline="always")
+@leaf
 def _smooth_glass1(table, m):
     """Whether the glass is a delta: a smooth interface, or a sheet (which is always smooth)."""
     return table[m, ALPHA] <= ggx.MIN_ALPHA or table[m, THIN] > 0.0
 
 
-@njit(inline="always")
+@leaf
 def scatter_eval1(table, m, eta, wox, woy, woz, wix, wiy, wiz):
     """f · |cosθi| of the whole material, transmission included (0 for a smooth glass's delta lobe)."""
     w = table[m, GLASS]
@@ -158,7 +158,7 @@ def scatter_eval1(table, m, eta, wox, woy, woz, wix, wiy, wiz):
     return r, g, b
 
 
-@njit(inline="always")
+@leaf
 def scatter_pdf1(table, m, eta, wox, woy, woz, wix, wiy, wiz):
     """The density of `scatter_sample1`'s non-delta directions."""
     w = table[m, GLASS]
@@ -172,7 +172,7 @@ def scatter_pdf1(table, m, eta, wox, woy, woz, wix, wiy, wiz):
     return density
 
 
-@njit(inline="always")
+@leaf
 def scatter_sample1(table, m, eta, wox, woy, woz, u_lobe, u1, u2):
     """A direction of the whole material: (wi, f · |cosθi|, density, delta). For the smooth glass's delta lobe the
     "f" is its weight and the density 1, with delta True; `u_lobe` chooses glass or the opaque lobes, and within the

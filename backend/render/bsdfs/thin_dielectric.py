@@ -19,14 +19,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..jit import njit
+from ..jit import leaf, njit
 from ..sampling import luminance
 from . import dielectric
 
 LUMINANCE = (0.2126, 0.7152, 0.0722)  # sampling.luminance's weights
 
 
-@njit(inline="always")
+@leaf
 def split1(r, t):
     """The sheet's reflectance and transmittance of one colour, given an interface's reflectance r and the tint t."""
     if r >= 1.0:  # grazing: nothing enters
@@ -35,7 +35,7 @@ def split1(r, t):
     return r + (1.0 - r) * (1.0 - r) * r * t * t / bounce, (1.0 - r) * (1.0 - r) * t / bounce
 
 
-@njit(inline="always")
+@leaf
 def oblique1(tint, length):
     """What a pass keeps of the tint at normal incidence when it is `length` times as long."""
     if tint >= 1.0 or tint <= 0.0:
@@ -43,7 +43,7 @@ def oblique1(tint, length):
     return tint ** length
 
 
-@njit(inline="always")
+@leaf
 def reflectance_transmittance1(tint_r, tint_g, tint_b, eta, cos_o):
     """(R r, g, b, T r, g, b) at the (signed) cosine `cos_o` between the direction and the sheet's normal."""
     r, cos_t = dielectric.fresnel1(abs(cos_o), eta)
@@ -56,14 +56,14 @@ def reflectance_transmittance1(tint_r, tint_g, tint_b, eta, cos_o):
     return rr, rg, rb, tr, tg, tb
 
 
-@njit(inline="always")
+@leaf
 def transmittance1(tint_r, tint_g, tint_b, eta, cos_o):
     """T of each colour: what a shadow ray keeps crossing the sheet."""
     _, _, _, tr, tg, tb = reflectance_transmittance1(tint_r, tint_g, tint_b, eta, cos_o)
     return tr, tg, tb
 
 
-@njit(inline="always")
+@leaf
 def sample1(tint_r, tint_g, tint_b, eta, wox, woy, woz, u):
     """The mirror direction or wo's own line onward (-wo): (wi, weight r, g, b, transmitted)."""
     rr, rg, rb, tr, tg, tb = reflectance_transmittance1(tint_r, tint_g, tint_b, eta, woz)

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..jit import njit
+from ..jit import leaf
 from ..sampling import basis, uniform_cone
 from .base import AXIS, DELTA, DISTANT, RADIANCE, SIZE_A, luminance, new_row
 
@@ -24,12 +24,12 @@ def make_row(to_world: np.ndarray, irradiance: np.ndarray, size: np.ndarray, sce
     return r, luminance(irradiance) * np.pi * scene_radius ** 2
 
 
-@njit
+@leaf(inline=False)
 def pdf_direction1(lights, i):
     return 1.0 / (2.0 * np.pi * (1.0 - lights[i, SIZE_A]))
 
 
-@njit
+@leaf(inline=False)
 def sample1(lights, i, px, py, pz, u1, u2):
     ax, ay, az = lights[i, AXIS], lights[i, AXIS + 1], lights[i, AXIS + 2]
     if lights[i, DELTA] > 0.0:
@@ -40,7 +40,7 @@ def sample1(lights, i, px, py, pz, u1, u2):
             lights[i, RADIANCE], lights[i, RADIANCE + 1], lights[i, RADIANCE + 2], pdf_direction1(lights, i))
 
 
-@njit
+@leaf(inline=False)
 def seen1(lights, i, dx, dy, dz):
     """Whether an escaping ray looks into the light's cone."""
     return lights[i, DELTA] == 0.0 and dx * lights[i, AXIS] + dy * lights[i, AXIS + 1] + dz * lights[i, AXIS + 2] >= lights[i, SIZE_A]

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..jit import njit
+from ..jit import leaf
 from ..sampling import uniform_sphere
 from . import environment
 from .base import DOME, RADIANCE, SIZE_A, luminance, new_row
@@ -27,26 +27,26 @@ def textured_row(environment_map: environment.EnvironmentMap, scene_radius: floa
     return row, environment_map.power(scene_radius)
 
 
-@njit(inline="always")
+@leaf
 def textured1(lights, i):
     return lights[i, SIZE_A] > 0.0
 
 
-@njit
+@leaf(inline=False)
 def pdf_direction1(lights, i, env, dx, dy, dz):
     if textured1(lights, i):
         return environment.pdf_direction1(env, dx, dy, dz)
     return UNIFORM_SPHERE_PDF
 
 
-@njit
+@leaf(inline=False)
 def radiance1(lights, i, env, dx, dy, dz):
     if textured1(lights, i):
         return environment.radiance1(env, dx, dy, dz)
     return lights[i, RADIANCE], lights[i, RADIANCE + 1], lights[i, RADIANCE + 2]
 
 
-@njit
+@leaf(inline=False)
 def sample1(lights, i, env, px, py, pz, u1, u2):
     if textured1(lights, i):
         x, y, z, r, g, b, pdf = environment.sample_direction1(env, u1, u2)

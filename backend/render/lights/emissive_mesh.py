@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..jit import njit
+from ..jit import leaf, njit
 from ..sampling import luminance, sample_discrete, triangle
 
 _TINY32, _TINY64 = float(np.finfo(np.float32).tiny), float(np.finfo(np.float64).tiny)
@@ -65,7 +65,7 @@ class EmissiveMesh:
                             np.ascontiguousarray(d, np.float64), np.asarray(t, np.float64))
 
 
-@njit(inline="always")
+@leaf
 def sample1(corners, table, cdf, px, py, pz, u_select, u1, u2):
     """A point chosen by power and uniformly by area: direction, distance, radiance, solid-angle density, and
     the point as its scene triangle and barycentrics (b1, b2)."""
@@ -85,7 +85,7 @@ def sample1(corners, table, cdf, px, py, pz, u_select, u1, u2):
             table[s, PDF_AREA] * dist2 / max(abs(cos_light), _TINY32), np.int64(table[s, TRIANGLE]), b1, b2)
 
 
-@njit(inline="always")
+@leaf
 def emitted1(table, slot_of, triangle_id, dx, dy, dz):
     """Radiance leaving a hit triangle towards the ray's origin (zero for non-emitters and unlit back faces)."""
     s = slot_of[triangle_id]
@@ -97,7 +97,7 @@ def emitted1(table, slot_of, triangle_id, dx, dy, dz):
     return table[s, RADIANCE], table[s, RADIANCE + 1], table[s, RADIANCE + 2]
 
 
-@njit(inline="always")
+@leaf
 def pdf_hit1(table, slot_of, triangle_id, dx, dy, dz, t):
     """Solid-angle density with which `sample1` would have chosen this hit (before the light choice)."""
     s = max(slot_of[triangle_id], 0)

@@ -42,7 +42,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..jit import njit
+from ..jit import leaf, njit
 from ..sampling import luminance
 
 USD_LATLONG, CYCLES_EQUIRECTANGULAR = 0, 1
@@ -54,13 +54,13 @@ BELOW_ONE = 1.0 - 2.0 ** -53
 
 
 # --- the two conventions -----------------------------------------------------------------------------------------
-@njit(inline="always")
+@leaf
 def usd_direction_to_uv(x, y, z):
     length = np.sqrt(x * x + y * y + z * z)
     return 0.5 - np.arctan2(x, z) / (2.0 * np.pi), np.arccos(min(max(y / length, -1.0), 1.0)) / np.pi
 
 
-@njit(inline="always")
+@leaf
 def usd_uv_to_direction(u, v):
     longitude, theta = np.pi * (1.0 - 2.0 * u), np.pi * v
     sin_theta = np.sin(theta)
@@ -68,25 +68,25 @@ def usd_uv_to_direction(u, v):
 
 
 # Cycles' frame is USD's with the axes cycled: its (x, y, z) are USD's (z, x, y).
-@njit(inline="always")
+@leaf
 def cycles_direction_to_uv(x, y, z):
     return usd_direction_to_uv(y, z, x)
 
 
-@njit(inline="always")
+@leaf
 def cycles_uv_to_direction(u, v):
     x, y, z = usd_uv_to_direction(u, v)
     return z, x, y
 
 
-@njit
+@leaf(inline=False)
 def direction_to_uv1(convention, x, y, z):
     if convention == CYCLES_EQUIRECTANGULAR:
         return cycles_direction_to_uv(x, y, z)
     return usd_direction_to_uv(x, y, z)
 
 
-@njit
+@leaf(inline=False)
 def uv_to_direction1(convention, u, v):
     if convention == CYCLES_EQUIRECTANGULAR:
         return cycles_uv_to_direction(u, v)
@@ -94,7 +94,7 @@ def uv_to_direction1(convention, u, v):
 
 
 # --- the table ---------------------------------------------------------------------------------------------------
-@njit
+@leaf(inline=False)
 def section_offsets(height, width):
     """Where the conditional CDFs, the texel probabilities and the radiance start (the marginal CDF is at HEADER),
     and the table's length."""
@@ -150,7 +150,7 @@ class EnvironmentMap:
             weight = np.broadcast_to(self.row_solid_angle[:, None], (self.height, self.width))
         self.texel_pmf = weight / weight.sum()
 
-        conditional, texel_pmf, radiance_at, length = section_offsets(self.height, self.width)
+        conditional, texel_pmf, radiance_at, length = section_offsets.py_func(self.height, self.width)  # no compile
         table = np.zeros(length)
         table[HEIGHT], table[WIDTH], table[CONVENTION] = self.height, self.width, convention
         table[WORLD_FROM_MAP:HEADER] = rotation.ravel()
@@ -177,7 +177,7 @@ class EnvironmentMap:
 
 
 # --- the kernel's functions --------------------------------------------------------------------------------------
-@njit(inline="always")
+@leaf
 def _rotate(table, x, y, z, row, column):
     """The stored world_from_map (row-major) times (x, y, z); with row and column strides swapped, its transpose
     (its inverse: the map from the world)."""
@@ -187,17 +187,17 @@ def _rotate(table, x, y, z, row, column):
             table[r + 2 * row] * x + table[r + 2 * row + column] * y + table[r + 2 * row + 2 * column] * z)
 
 
-@njit(inline="always")
+@leaf
 def _to_map(table, x, y, z):
     return _rotate(table, x, y, z, 1, 3)
 
 
-@njit(inline="always")
+@leaf
 def _to_world(table, x, y, z):
     return _rotate(table, x, y, z, 3, 1)
 
 
-@njit(inline="always")
+@leaf
 def _bin(table, start, count, u):
     """The bin of a CDF (count + 1 entries from `start`, 0 first) that u falls in, and u's place within it."""
     index = min(max(np.searchsorted(table[start:start + count + 1], u, side="right") - 1, 0), count - 1)
@@ -206,7 +206,7 @@ def _bin(table, start, count, u):
     return index, min(max(within, 0.0), BELOW_ONE)
 
 
-@njit(inline="always")
+@leaf
 def _density(table, texel_pmf, texel, height, width, v):
     sin_theta = np.sin(np.pi * v)
     if sin_theta <= 0.0:  # the poles themselves: a set of no solid angle
@@ -214,7 +214,7 @@ def _density(table, texel_pmf, texel, height, width, v):
     return table[texel_pmf + texel] * (width * height) / (TWO_PI_SQUARED * sin_theta)
 
 
-@njit(inline="always")
+@leaf
 def _texel_of(table, x, y, z):
     """The texel a world direction sees, and its v."""
     height, width = int(table[HEIGHT]), int(table[WIDTH])
@@ -224,7 +224,7 @@ def _texel_of(table, x, y, z):
     return row * width + column, v
 
 
-@njit
+@leaf(inline=False)
 def sample_direction1(table, u1, u2):
     """u1 chooses the row and where in it, u2 the column and where in it: world direction, radiance, density."""
     height, width = int(table[HEIGHT]), int(table[WIDTH])
@@ -239,7 +239,7 @@ def sample_direction1(table, u1, u2):
     return x, y, z, table[at], table[at + 1], table[at + 2], _density(table, texel_pmf, texel, height, width, v)
 
 
-@njit
+@leaf(inline=False)
 def pdf_direction1(table, x, y, z):
     """The solid-angle density with which `sample_direction1` returns the world direction (x, y, z)."""
     height, width = int(table[HEIGHT]), int(table[WIDTH])
@@ -248,7 +248,7 @@ def pdf_direction1(table, x, y, z):
     return _density(table, texel_pmf, texel, height, width, v)
 
 
-@njit
+@leaf(inline=False)
 def radiance1(table, x, y, z):
     """The radiance arriving from the world direction (x, y, z): that of the texel it sees."""
     _, _, radiance, _ = section_offsets(int(table[HEIGHT]), int(table[WIDTH]))

@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from ...scene.scene_data import SceneData
-from ..jit import njit
+from ..jit import leaf, njit
 from ..sampling import sample_discrete
 from . import disk, distant, dome, emissive_mesh, planar, rect, sphere
 from .base import CDF_BELOW, DELTA, DISK, DISTANT, DOME, KIND, MESH, PMF, RADIANCE, RECT, ROW, SPHERE, LightSample
@@ -132,7 +132,7 @@ class LightSet:
         return LightSample(out[:, 0:3], out[:, 3], out[:, 4:7], out[:, 7]), out[:, 8] > 0
 
 
-@njit
+@leaf(inline=False)
 def sample1(lights, i, env, px, py, pz, u1, u2):
     """A sample of one analytic light: direction, distance, radiance and its own solid-angle density."""
     kind = lights[i, KIND]
@@ -147,7 +147,7 @@ def sample1(lights, i, env, px, py, pz, u1, u2):
     return dome.sample1(lights, i, env, px, py, pz, u1, u2)
 
 
-@njit
+@leaf(inline=False)
 def intersect1(lights, i, ox, oy, oz, dx, dy, dz):
     """Distance along a unit ray to an area light's emitting surface; inf where missed."""
     kind = lights[i, KIND]
@@ -158,7 +158,7 @@ def intersect1(lights, i, ox, oy, oz, dx, dy, dz):
     return sphere.intersect1(lights, i, ox, oy, oz, dx, dy, dz)
 
 
-@njit
+@leaf(inline=False)
 def emitted1(lights, i, ox, oy, oz):
     """Radiance from an area light towards the origin of a ray that hits it."""
     if lights[i, KIND] == SPHERE:
@@ -166,7 +166,7 @@ def emitted1(lights, i, ox, oy, oz):
     return lights[i, RADIANCE], lights[i, RADIANCE + 1], lights[i, RADIANCE + 2]
 
 
-@njit
+@leaf(inline=False)
 def pdf_hit1(lights, i, ox, oy, oz, dx, dy, dz, t):
     """The solid-angle density with which `sample1` would have chosen where a ray from o hits the light."""
     if lights[i, KIND] == SPHERE:
@@ -174,7 +174,7 @@ def pdf_hit1(lights, i, ox, oy, oz, dx, dy, dz, t):
     return planar.pdf_hit(lights, i, dx, dy, dz, t)
 
 
-@njit
+@leaf(inline=False)
 def seen1(lights, i, dx, dy, dz):
     """Whether a ray that leaves the scene in direction d sees this light at infinity."""
     if lights[i, KIND] == DISTANT:
@@ -182,7 +182,7 @@ def seen1(lights, i, dx, dy, dz):
     return True
 
 
-@njit
+@leaf(inline=False)
 def pdf_direction1(lights, i, env, dx, dy, dz):
     """The solid-angle density with which `sample1` would have chosen direction d of a light at infinity."""
     if lights[i, KIND] == DISTANT:
@@ -190,7 +190,7 @@ def pdf_direction1(lights, i, env, dx, dy, dz):
     return dome.pdf_direction1(lights, i, env, dx, dy, dz)
 
 
-@njit
+@leaf(inline=False)
 def radiance_at_infinity1(lights, i, env, dx, dy, dz):
     """The radiance a ray leaving the scene in direction d receives from a light at infinity that it sees."""
     if lights[i, KIND] == DISTANT:
@@ -198,7 +198,7 @@ def radiance_at_infinity1(lights, i, env, dx, dy, dz):
     return dome.radiance1(lights, i, env, dx, dy, dz)
 
 
-@njit(inline="always")
+@leaf
 def set_sample1(lights, count, cdf, corners, mesh_table, mesh_cdf, env, px, py, pz, u_select, u1, u2):
     """A light chosen by power and sampled: direction, distance, radiance, density (choice included), delta, and
     for an emissive triangle the scene triangle and the point's barycentrics (−1, 0, 0 for other lights)."""

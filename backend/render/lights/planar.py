@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..jit import njit
+from ..jit import leaf
 from .base import AREA, AXIS, AXIS_X, AXIS_Y, CENTER, RADIANCE
 
 
-@njit
+@leaf(inline=False)
 def sample_at(lights, i, px, py, pz, a, b):
     """The sample from p towards the light's point at (a, b) along its axes from the centre: direction, distance,
     radiance and solid-angle density."""
@@ -26,7 +26,7 @@ def sample_at(lights, i, px, py, pz, a, b):
             dist2 / (lights[i, AREA] * cos_light))
 
 
-@njit
+@leaf(inline=False)
 def plane_hit(lights, i, ox, oy, oz, dx, dy, dz):
     """Distance to the emitting face's plane along a ray seen from the front, and the point relative to the
     centre; t = inf from behind."""
@@ -38,6 +38,6 @@ def plane_hit(lights, i, ox, oy, oz, dx, dy, dz):
     return t, ox + t * dx - lights[i, CENTER], oy + t * dy - lights[i, CENTER + 1], oz + t * dz - lights[i, CENTER + 2]
 
 
-@njit
+@leaf(inline=False)
 def pdf_hit(lights, i, dx, dy, dz, t):
     return t * t / (lights[i, AREA] * max(abs(dx * lights[i, AXIS] + dy * lights[i, AXIS + 1] + dz * lights[i, AXIS + 2]), 1e-300))

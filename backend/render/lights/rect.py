@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..jit import njit
+from ..jit import leaf
 from . import planar
 from .base import AREA, AXIS_X, AXIS_Y, RECT, SIZE_A, SIZE_B, luminance, new_row
 
@@ -16,12 +16,12 @@ def make_row(to_world: np.ndarray, radiance: np.ndarray, size: np.ndarray) -> tu
     return r, luminance(radiance) * r[AREA] * np.pi
 
 
-@njit
+@leaf(inline=False)
 def sample1(lights, i, px, py, pz, u1, u2):
     return planar.sample_at(lights, i, px, py, pz, (2.0 * u1 - 1.0) * lights[i, SIZE_A], (2.0 * u2 - 1.0) * lights[i, SIZE_B])
 
 
-@njit
+@leaf(inline=False)
 def intersect1(lights, i, ox, oy, oz, dx, dy, dz):
     """Distance to the emitting face along a unit ray; inf where missed or seen from behind."""
     t, lx, ly, lz = planar.plane_hit(lights, i, ox, oy, oz, dx, dy, dz)

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..jit import njit
+from ..jit import leaf
 from ..sampling import basis, uniform_cone
 from .base import AXIS, CENTER, COS_CONE, DELTA, RADIANCE, SIZE_A, SOFTNESS, SPHERE, luminance, new_row
 
@@ -26,7 +26,7 @@ def make_row(to_world: np.ndarray, radiance: np.ndarray, size: np.ndarray,
     return r, power
 
 
-@njit
+@leaf(inline=False)
 def cone_factor1(lights, i, px, py, pz):
     """How much of the emission reaches point p through the cone (1 for an unshaped light)."""
     cos_cone = lights[i, COS_CONE]
@@ -41,13 +41,13 @@ def cone_factor1(lights, i, px, py, pz):
     return x * x * (3.0 - 2.0 * x)
 
 
-@njit
+@leaf(inline=False)
 def _cos_max(lights, i, dist_c):
     sin2 = min((lights[i, SIZE_A] / max(dist_c, 1e-300)) ** 2, 1.0)
     return np.sqrt(1.0 - sin2)
 
 
-@njit
+@leaf(inline=False)
 def sample1(lights, i, px, py, pz, u1, u2):
     cx, cy, cz = lights[i, CENTER] - px, lights[i, CENTER + 1] - py, lights[i, CENTER + 2] - pz
     dist2 = cx * cx + cy * cy + cz * cz
@@ -71,7 +71,7 @@ def sample1(lights, i, px, py, pz, u1, u2):
     return wx, wy, wz, dist, lights[i, RADIANCE] * scale, lights[i, RADIANCE + 1] * scale, lights[i, RADIANCE + 2] * scale, pdf
 
 
-@njit
+@leaf(inline=False)
 def intersect1(lights, i, ox, oy, oz, dx, dy, dz):
     if lights[i, DELTA] > 0.0:
         return np.inf
@@ -83,14 +83,14 @@ def intersect1(lights, i, ox, oy, oz, dx, dy, dz):
     return t if disc >= 0.0 and c > 0.0 and t > 0.0 else np.inf
 
 
-@njit
+@leaf(inline=False)
 def emitted1(lights, i, ox, oy, oz):
     """Radiance towards a ray origin whose ray hits the sphere."""
     scale = cone_factor1(lights, i, ox, oy, oz)
     return lights[i, RADIANCE] * scale, lights[i, RADIANCE + 1] * scale, lights[i, RADIANCE + 2] * scale
 
 
-@njit
+@leaf(inline=False)
 def pdf_hit1(lights, i, ox, oy, oz):
     dx, dy, dz = lights[i, CENTER] - ox, lights[i, CENTER + 1] - oy, lights[i, CENTER + 2] - oz
     cos_max = _cos_max(lights, i, np.sqrt(dx * dx + dy * dy + dz * dz))
