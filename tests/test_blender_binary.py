@@ -166,6 +166,46 @@ def test_blender_b_renders_one_frame(home, scene_file, tmp_path):
     assert actor_processes(home) == []
 
 
+# The scene above with an image texture on its floor, read through a UV map: what a host that never rendered
+# compiles nothing different for, and renders on its first try.
+TEXTURE_THE_FLOOR = """
+import bpy, sys
+image = bpy.data.images.new("Chequer", 8, 8)
+image.pixels = [v for i in range(64) for v in ((1.0, 0.2, 0.1, 1.0) if (i // 8 + i % 8) % 2 else (0.1, 0.3, 1.0, 1.0))]
+image.filepath_raw = sys.argv[-1].replace(".blend", ".png")
+image.file_format = "PNG"
+image.save()
+material = bpy.data.materials.new("Floor")
+material.use_nodes = True
+nodes = material.node_tree.nodes
+texture = nodes.new("ShaderNodeTexImage")
+texture.image = image
+material.node_tree.links.new(texture.outputs["Color"], nodes["Principled BSDF"].inputs["Base Color"])
+bpy.data.objects["Plane"].data.materials.append(material)
+bpy.ops.wm.save_as_mainfile(filepath=sys.argv[-1])
+"""
+
+
+def test_blender_b_renders_a_textured_scene_on_its_first_try_with_an_empty_kernel_cache(home, scene_file, tmp_path):
+    (tmp_path / "texture.py").write_text(TEXTURE_THE_FLOOR)
+    textured = tmp_path / "textured.blend"
+    done = subprocess.run([BLENDER, "-b", str(scene_file), "--python-exit-code", "1", "--python",
+                           str(tmp_path / "texture.py"), "--", str(textured)], env=blender_env(home),
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0 and textured.is_file(), done.stdout + done.stderr
+    kernels = tmp_path / "kernels"
+    done = subprocess.run([BLENDER, "-b", str(textured), "-E", "TROUPE", "-o", str(tmp_path / "out" / "frame_####"),
+                           "-F", "OPEN_EXR", "-f", "1"], env=blender_env(home, TROUPE_KERNEL_CACHE=str(kernels)),
+                          capture_output=True, text=True, timeout=900)
+    assert done.returncode == 0, done.stdout + done.stderr
+    image = read_rgb(tmp_path / "out" / "frame_0001.exr")
+    floor = image[32:]  # the chequer shows: red squares and blue ones
+    assert np.isfinite(image).all() and (floor[..., 0] > 2 * floor[..., 2]).any() and \
+        (floor[..., 2] > 2 * floor[..., 0]).any()
+    assert [p.name for p in kernels.rglob("*.nbc") if ".2.nbc" in p.name] == []  # one signature
+    assert any(kernels.rglob(".warm-*")) and actor_processes(home) == []
+
+
 def test_blender_b_renders_three_frames_of_an_animation(home, scene_file, tmp_path):
     done = render(home, scene_file, tmp_path, "-a")
     assert done.returncode == 0, done.stdout + done.stderr

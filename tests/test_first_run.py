@@ -132,6 +132,7 @@ RENDER_EVERYTHING = textwrap.dedent("""
 """)
 
 
+@pytest.mark.slow
 def test_after_warm_no_scene_feature_compiles_anything(tmp_path):
     stage = every_feature_stage(tmp_path)
     env = fresh_cache_env(tmp_path)
@@ -145,6 +146,7 @@ def test_after_warm_no_scene_feature_compiles_anything(tmp_path):
     assert cache_files(tmp_path) == warmed  # no second signature written (a *.2.nbc)
 
 
+@pytest.mark.slow
 def test_a_textured_scene_renders_on_the_first_try_with_an_empty_cache(tmp_path):
     stage = every_feature_stage(tmp_path)
     done = subprocess.run([TROUPE, "render", str(stage), "-o", str(tmp_path / "out.exr"), "--resolution", "48x32",
@@ -194,6 +196,7 @@ def copy_of_troupe(folder: Path) -> dict:
     return {"PYTHONPATH": str(folder)}
 
 
+@pytest.mark.slow
 def test_kernels_compiled_by_one_install_load_in_another_and_travel_to_a_host_with_none(tmp_path):
     compiled_here = fresh_cache_env(tmp_path / "a")
     subprocess.run([TROUPE, "warm"], env=compiled_here, check=True, capture_output=True, timeout=600)
@@ -224,3 +227,15 @@ def test_a_bundle_for_another_host_is_left_alone_and_a_damaged_one_is_refused_na
         kernel_files.install(escaping)
     with pytest.raises(kernel_files.BundleError, match="format 9"):
         kernel_files.install(msgpack.packb({"format": 9}))
+
+
+@pytest.mark.slow
+def test_the_add_on_renders_a_textured_blender_scene_on_the_first_try_with_an_empty_cache(tmp_path):
+    # The test that failed on a fresh machine (its actors were lost while they compiled a second signature), run
+    # through Blender's render loop (bpy) as it is, with a kernel cache nothing has compiled into.
+    test = "tests/test_blender_textures.py::test_a_textured_floor_through_a_mapping_node_matches_cycles"
+    done = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", test],
+                          cwd=Path(__file__).resolve().parents[1], env=fresh_cache_env(tmp_path),
+                          capture_output=True, text=True, timeout=1200)
+    assert done.returncode == 0 and "1 passed" in done.stdout, done.stdout[-3000:]
+    assert any((tmp_path / "kernels").rglob(".warm-*"))
