@@ -21,10 +21,10 @@ same with independent random numbers, as Mitsuba's default sampler draws them), 
 `troupe-all-adaptive` (the same engines, adaptive sampling: backend/frame/adaptive.py), `tracer` and `tracer-adaptive`
 (the tracer alone in this process, no actors: uniform and adaptive compared with nothing else in between).
 
-`--paper-scenes` instead compares the tracer alone, uniform against adaptive, on the paper's scenes at 128×96,
-each against a 1024-spp Troupe reference of its own (rendered once into benchmarks/results, named by the scene's
-content), and writes
-error_vs_time-paper.csv.
+`--paper-scenes` instead renders the paper's scenes at 128×96 with the tracer alone (uniform and adaptive), Mitsuba 3
+and Cycles (as benchmarks/scene_anchors.py converts them), each against a 1024-spp Troupe reference of its own
+(rendered once into benchmarks/results, named by the scene's content), and writes error_vs_time-paper.csv and the
+chart error_vs_time-paper.png.
 """
 from __future__ import annotations
 
@@ -210,6 +210,7 @@ def tracer_series(renderer: str, scene, args, refs: dict) -> list[dict]:
 # --- the paper's scenes: adaptive against uniform ----------------------------------------------------------------
 
 PAPER_CSV = RESULTS / "error_vs_time-paper.csv"
+PAPER_CHART = RESULTS / "error_vs_time-paper.png"
 PAPER_RESOLUTION = (128, 96)
 PAPER_SPP, PAPER_THRESHOLDS, PAPER_REFERENCE_SPP = [8, 32, 128, 512], [0.25, 0.15, 0.1, 0.06, 0.035], 1024
 PAPER_TARGETS = (1e-2, 3e-3)
@@ -234,7 +235,10 @@ def paper_reference(name: str, scene, max_depth: int) -> np.ndarray:
 
 
 def paper_series(names: list[str], args) -> list[dict]:
-    """Troupe's tracer alone on each paper scene, uniform and adaptive, against its Troupe reference."""
+    """On each paper scene: Troupe's tracer alone, uniform and adaptive, and Mitsuba 3 and Cycles at the same
+    spp (each in a process of its own, as benchmarks/scene_anchors.py renders them), all against the scene's
+    Troupe reference."""
+    import scene_anchors
     from troupe.backend.frame.adaptive import trace_adaptive
     from troupe.backend.render.tracer import PathTracer
     from troupe.backend.scene.usd_loader import load_usd
@@ -245,6 +249,16 @@ def paper_series(names: list[str], args) -> list[dict]:
     for name in names:
         scene = load_usd(scene_path(name))
         reference = paper_reference(name, scene, args.max_depth)
+
+        def add(renderer, spp, threshold, seconds, cpu_seconds, paths, image):
+            error = anchors.relative_mse(image, reference)
+            rows.append({"scene": name, "renderer": renderer, "spp": spp if not threshold else "",
+                         "noise_threshold": threshold or "", "seconds": seconds, "cpu_seconds": cpu_seconds,
+                         "paths": paths, "relmse_troupe_ref": error, "load_average": os.getloadavg()[0],
+                         "date": datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M")})
+            print(f"{name}, {LABELS[renderer]}, {spp if not threshold else threshold}: {cpu_seconds:.2f} s "
+                  f"CPU, relMSE {error:.3e}", file=sys.stderr, flush=True)
+
         runs = [("tracer", 0.0, spp) for spp in PAPER_SPP] + \
             [("tracer-adaptive", t, ADAPTIVE_CAP) for t in PAPER_THRESHOLDS]
         for renderer, threshold, spp in runs:
@@ -252,23 +266,52 @@ def paper_series(names: list[str], args) -> list[dict]:
             tracer = PathTracer(scene, settings)
             with anchors.Stopwatch() as watch:
                 result = trace_adaptive(tracer, settings, threshold, args.min_spp)
-            error = anchors.relative_mse(result.image, reference)
-            rows.append({"scene": name, "renderer": renderer, "spp": spp if not threshold else "",
-                         "noise_threshold": threshold or "", "seconds": watch.seconds,
-                         "cpu_seconds": watch.cpu_seconds, "paths": result.paths, "relmse_troupe_ref": error,
-                         "load_average": os.getloadavg()[0]})
-            print(f"{name}, {LABELS[renderer]}, {spp if not threshold else threshold}: {watch.cpu_seconds:.2f} s "
-                  f"CPU, relMSE {error:.3e}", file=sys.stderr, flush=True)
+            add(renderer, spp, threshold, watch.seconds, watch.cpu_seconds, result.paths, result.image)
+        with tempfile.TemporaryDirectory() as folder:
+            arrays = scene_anchors.save_arrays(scene, Path(folder) / f"{name}.npz")
+            for renderer in ("mitsuba", "cycles"):
+                for result in scene_anchors.run_worker(renderer, arrays, w, h, PAPER_SPP, args.max_depth, args.seed,
+                                                       None):
+                    add(renderer, result["spp"], 0.0, result["seconds"], result["cpu_seconds"], result["paths"],
+                        result["image"])
     return rows
 
 
+def paper_chart(rows: list[dict], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = list(dict.fromkeys(r["scene"] for r in rows))
+    figure, axes = plt.subplots(1, len(names), figsize=(5 * len(names), 4.6), squeeze=False)
+    for ax, name in zip(axes[0], names):
+        for renderer in ("tracer", "tracer-adaptive", "mitsuba", "cycles"):
+            points = sorted((float(r["cpu_seconds"]), float(r["relmse_troupe_ref"])) for r in rows
+                            if r["scene"] == name and r["renderer"] == renderer)
+            if points:
+                ax.loglog(*zip(*points), "--" if renderer.endswith("adaptive") else "-", marker="o", markersize=4,
+                          label=LABELS[renderer])
+        for target in PAPER_TARGETS:
+            ax.axhline(target, color="grey", linewidth=0.6, linestyle=":")
+        ax.set_title(f"{name}, {PAPER_RESOLUTION[0]}×{PAPER_RESOLUTION[1]}")
+        ax.set_xlabel("CPU seconds")
+        ax.grid(True, which="both", linewidth=0.3)
+    axes[0][0].set_ylabel(f"relative MSE against Troupe's {PAPER_REFERENCE_SPP}-spp reference")
+    axes[0][0].legend(fontsize=8)
+    figure.tight_layout()
+    figure.savefig(path, dpi=110)
+
+
 def paper_table(rows: list[dict]) -> str:
-    lines = ["| scene | sampling | CPU s to 1e-2 | CPU s to 3e-3 | load (1 min) |", "|---|---|---:|---:|---:|"]
+    lines = ["| scene | renderer | CPU s to 1e-2 | CPU s to 3e-3 | load (1 min) |", "|---|---|---:|---:|---:|"]
     for name in dict.fromkeys(r["scene"] for r in rows):
-        for renderer in ("tracer", "tracer-adaptive"):
+        for renderer in ("tracer", "tracer-adaptive", "mitsuba", "cycles"):
             series = [r for r in rows if r["scene"] == name and r["renderer"] == renderer]
+            if not series:
+                continue
             loads = [float(r["load_average"]) for r in series]
-            lines.append(f"| {name} | {'adaptive' if renderer.endswith('adaptive') else 'uniform'} | " + " | ".join(
+            lines.append(f"| {name} | {LABELS[renderer]} | " + " | ".join(
                 time_to(series, t, "cpu_seconds", "relmse_troupe_ref") for t in PAPER_TARGETS)
                 + f" | {min(loads):.1f}–{max(loads):.1f} |")
     return "\n".join(lines)
@@ -394,6 +437,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.paper_scenes:
         rows = paper_series(args.paper_scenes, args)
         write_rows(PAPER_CSV, rows, list(rows[0]))
+        paper_chart(rows, PAPER_CHART)
         print(paper_table(rows))
         return 0
     if args.make_reference:
