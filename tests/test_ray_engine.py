@@ -119,23 +119,31 @@ def test_the_command_renders_adaptively_on_ray_as_on_the_local_engine(cluster, t
 
 
 @pytest.mark.slow
-def test_hosts_without_kernels_get_the_masters_or_say_that_they_compile(cluster, cornell, local_image, tmp_path):
-    # The hosts' kernel caches are empty, as on nodes that never ran Troupe. The loading limit (here 10 s) is shorter
-    # than a compile: a host that compiled without saying so would be taken as lost.
+def test_hosts_without_kernels_get_the_masters_or_say_that_they_compile(cluster, tmp_path):
+    # A scene with every feature the kernel reads (textures, cut-outs, glass, sheets, an environment map), on hosts
+    # whose kernel caches are empty, as on nodes that never ran Troupe. The loading limit (here 10 s) is shorter than
+    # a compile: a host that compiled without saying so would be taken as lost.
+    from test_first_run import every_feature_stage
+    from troupe.backend.scene.usd_loader import load_usd
+
+    scene = load_usd(every_feature_stage(tmp_path))
+    with LocalEngine(actors=2) as local:
+        reference = local.render(scene, SETTINGS, **UNITS).image
+
     def render(folder: str, ship_kernels: bool):
         env = {"env_vars": {"TROUPE_KERNEL_CACHE": str(tmp_path / folder)}}
         with RayEngine(actors=2, runtime_env=env, silence_floor=5.0, ship_kernels=ship_kernels) as engine:
-            result = engine.render(cornell, SETTINGS, **UNITS)
+            result = engine.render(scene, SETTINGS, **UNITS)
             sources = ray.get([engine.handle(name).kernel_source.remote() for name in engine.names()])
         return result, {source["source"] for source in sources}
 
     # The two actors share this machine's folder: the first to take its lock installs or compiles, the other loads.
     shipped, sources = render("shipped", ship_kernels=True)
     assert sources <= {"bundle", "cache"} and "bundle" in sources and not shipped.lost
-    assert np.array_equal(shipped.image, local_image)
+    assert np.array_equal(shipped.image, reference)
     compiled, sources = render("compiled", ship_kernels=False)
     assert sources <= {"compiled", "cache"} and "compiled" in sources and not compiled.lost
-    assert np.array_equal(compiled.image, local_image)
+    assert np.array_equal(compiled.image, reference)
 
 
 @pytest.mark.slow
