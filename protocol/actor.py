@@ -121,12 +121,20 @@ class Actor:
         target.send_bytes(data)
         self.counters[f"sent.{msg.type.name}"] += 1
 
-    def send_later(self, delay: float, type: MessageType, payload: object = None) -> None:
+    def send_later(self, delay: float, type: MessageType, payload: object = None) -> int:
         """Send a message to this actor itself once `delay` seconds have passed on its clock (a retry after a
-        back-off). It is encoded now, and queued by the first `receive` at or after its time."""
+        back-off). It is encoded now, and queued by the first `receive` at or after its time. Returns a token for
+        `cancel_later`."""
         self._seq += 1
         data = encode(Message(type, self.name, payload, self._seq))
-        heapq.heappush(self._timers, (self._clock() + delay, next(self._timer_order), data))
+        token = next(self._timer_order)
+        heapq.heappush(self._timers, (self._clock() + delay, token, data))
+        return token
+
+    def cancel_later(self, token: int) -> None:
+        """Forget a `send_later` message that is not queued yet (what it would have checked has happened)."""
+        self._timers = [timer for timer in self._timers if timer[1] != token]
+        heapq.heapify(self._timers)
 
     @property
     def next_timer(self) -> float | None:

@@ -337,6 +337,23 @@ def test_a_lost_tile_is_handed_out_again_after_the_grace_period_and_the_image_is
     assert np.array_equal(troupe.master.image().image, render(2, 3).master.image().image)
 
 
+@pytest.mark.parametrize("lost", [M.TERMINATE_REQUEST, M.STATS])
+def test_a_lost_request_or_stats_is_recovered_by_a_reminder_within_the_grace_not_the_silence_limit(lost):
+    from troupe.backend.frame.master import SILENCE_FLOOR
+
+    now = [0.0]
+    troupe = Troupe(3, seed=4, hold=lost, clock=lambda: now[0])  # the first such message to the master is lost
+    troupe.start()
+    run_with_clock(troupe, now)
+    master = troupe.master
+    assert troupe.held is not None and master.phase == "done", master.failure
+    assert master.lost == [] and master.reminders >= 1 and now[0] < SILENCE_FLOOR
+    assert np.array_equal(master.image().image, render(3, 4).master.image().image)
+    if lost == M.STATS:  # the reminder's answer is the frame's own counters, not those of a reset actor
+        held = decode(troupe.held)
+        assert master.stats[held.sender] == held.payload and held.payload["units"] > 0
+
+
 def test_units_that_never_come_back_fail_the_frame_after_the_retries_naming_them():
     now = [0.0]
     troupe = Troupe(2, seed=3, hold=M.TILE, clock=lambda: now[0])

@@ -50,8 +50,9 @@ def recorded_messages() -> list[Message]:
     troupe.start()
     troupe.run()
     recorded = [msg for _, msg in troupe.log]
-    assert {m.type for m in recorded} >= set(MessageType) - {M.ERROR, M.FRAME_DONE, M.SHUTDOWN}
+    assert {m.type for m in recorded} >= set(MessageType) - {M.ERROR, M.FRAME_DONE, M.SHUTDOWN, M.COMPILING}
     return recorded + [
+        Message(M.COMPILING, "actor-1", {}),
         Message(M.ERROR, "actor-1", {"actor": "actor-1", "type": "RAY", "error": "bad unit", "fatal": False}),
         Message(M.ERROR, "actor-2", {"actor": "actor-2", "type": "RAY", "error": "it broke", "fatal": True,
                                      "frame": 0}),

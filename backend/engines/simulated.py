@@ -47,6 +47,8 @@ SCENE_DISTRIBUTIONS = ("master", "tree")
 # What an actor does while tracing, besides tracing: these types' CPU is its per-message overhead.
 _TRACING_MESSAGES = ("RAY", "TILE", "STEAL", "TRANSFER", "END_OF_FRAME", "TERMINATE_REQUEST", "ERROR", "bad")
 LOSSES = ("trace", "messages", "startup", "stealing", "barrier", "master_queue")
+# How often, on the virtual clock, the master is ticked while events run (its reminders and re-issues).
+TICK_INTERVAL = 0.1
 
 
 @dataclass
@@ -67,6 +69,7 @@ class SimulatedResult(RenderResult):
     losses: dict[str, float] = field(default_factory=dict)
     traced_by: dict[int, str] = field(default_factory=dict)  # unit id -> an actor that traced it
     wall_seconds: float = 0.0  # real time the simulation took
+
 
 
 class _KilledByFaults(BaseException):
@@ -224,7 +227,7 @@ class SimulatedEngine:
         master.start(render_id=self._renders, frame=frame, actors=self.names(), settings=settings,
                      scene_hash=digest, scene={"digest": digest}, units=units, steal=steal, hops=self.hops,
                      on_tile=on_tile, spread=self.spread, planner=planner)
-        ticking = None
+        ticking, ticked = None, events.now
         while master.phase not in ("done", "failed"):
             if self._cancelled:
                 raise RenderCancelled(f"frame {frame} was cancelled")
@@ -236,6 +239,11 @@ class SimulatedEngine:
             if master.idle_since is not None and master.idle_since != ticking:
                 ticking = master.idle_since
                 self._tick_after_grace(master)
+            if events.now - ticked >= TICK_INTERVAL:  # as the other engines tick it between messages
+                ticked = events.now
+                self._hosts["master"].t = max(self._hosts["master"].t, events.now)
+                events.running = self._hosts["master"]
+                master.tick()
         if master.failure is not None:
             if master.callback_error is not None:
                 raise master.callback_error

@@ -21,6 +21,7 @@ unit takes, for the host to stop and report lost the same way.
 from __future__ import annotations
 
 import itertools
+import math
 import logging
 import time
 from dataclasses import replace
@@ -178,6 +179,8 @@ class Master(Actor):
         self.callback_error: BaseException | None = None
         self.trace_started = self.trace_ended = None
         self.heard = {a: self._clock() for a in self.live}  # actor -> when the master last heard from it
+        self.reminded: dict[str, float] = {}  # actor -> when the master last sent it a reminder (see `_remind`)
+        self.reminders = 0
         self.slowest_unit = 0.0
         self.idle_since: float | None = None  # when every live actor had asked to terminate with units missing
         self.retries = 0
@@ -235,6 +238,7 @@ class Master(Actor):
         """Called by the hosting engine between messages. Re-issues the units whose TILE never came back once
         every live actor has been idle for the grace period (duplicates of a late TILE are dropped by unit id, so
         handing a unit out twice changes no pixel); after MISSING_RETRIES re-issues the frame fails."""
+        self._remind()
         if self.phase != "tracing" or self.idle_since is None:
             return
         if self._clock() - self.idle_since < self.missing_grace:
@@ -252,6 +256,28 @@ class Master(Actor):
         self.round += 1
         self.idle_since = None
         self._hand_out(missing)
+
+    def _remind(self) -> None:
+        """Send again what an actor must answer for the frame to go on, once it has been quiet for the missing
+        grace: the round's END_OF_FRAME (marked as a reminder, so that it asks to terminate
+        again), or TERMINATE_ACK. A lost END_OF_FRAME, TERMINATE_REQUEST, TERMINATE_ACK or STATS then costs the
+        frame a few units' time instead of the silence limit, which stays for actors that are truly silent."""
+        if self.phase == "tracing":
+            # Holders too: one whose TILE was lost is as idle as one whose END_OF_FRAME was, and one still busy
+            # with a unit takes the reminder after its units, as it takes the END_OF_FRAME it answers.
+            waiting = [a for a in self.live if a not in self.asked]
+            message, payload = M.END_OF_FRAME, {**self._end_of_frame, "remind": True}
+        elif self.phase == "stats":
+            waiting = [a for a in self.live if a not in self.stats]
+            message, payload = M.TERMINATE_ACK, {"frame": self.frame}
+        else:
+            return
+        now, grace = self._clock(), self.missing_grace
+        for actor in waiting:
+            if now - max(self.heard.get(actor, now), self.reminded.get(actor, -math.inf)) > grace:
+                self.reminded[actor] = now
+                self.reminders += 1
+                self.send(actor, message, payload)
 
     def image(self) -> FrameImage:
         return self.rasterizer.result()
@@ -305,8 +331,8 @@ class Master(Actor):
         self.idle_since = None
         now = self._clock()
         self.heard = {a: now for a in self.live}  # every round gives each actor a fresh silence limit
-        payload = {"frame": self.frame, "round": self.round, "steal": self.steal, "hops": self.hops,
-                   "lost": list(self.lost)}
+        payload = self._end_of_frame = {"frame": self.frame, "round": self.round, "steal": self.steal,
+                                        "hops": self.hops, "lost": list(self.lost)}
         for actor in self.live:
             self.send(actor, M.END_OF_FRAME, payload)
 

@@ -52,6 +52,9 @@ PHASES = ("load", "bvh", "trace", "transfer", "idle")
 # traced one), doubling each time that finds nothing, to at most STEAL_RETRY_CAP seconds: a few rounds while the
 # frame's last units are traced, a few messages a second per idle actor if a frame waits longer.
 STEAL_RETRY_FIRST, STEAL_RETRY_CAP = 0.005, 0.25
+# A steal round whose answers have not all come after this many of the actor's mean units per hop (at least the
+# floor, in seconds) is given up: a STEAL or TRANSFER was lost on the way.
+STEAL_TIMEOUT_FACTOR, STEAL_TIMEOUT_FLOOR = 4.0, 0.5
 # A victim whose paths take more than this many times the thief's gives away even its last queued unit.
 SLOW_VICTIM_FACTOR = 2.0
 
@@ -119,6 +122,8 @@ class RenderingActor(Actor):
         self._settings: RenderSettings | None = None
         self._tracer = None
         self._tickets = 0
+        self._sent_stats: tuple[int | None, dict] | None = None  # (frame, STATS) last sent, until the next SCENE
+        self._steal_deadline: int | None = None  # the timer that gives up the steal round in flight
         self._reset_frame()
 
     def announce_compiling(self) -> None:
@@ -129,6 +134,7 @@ class RenderingActor(Actor):
     @method(M.SCENE)
     def on_scene(self, msg) -> None:
         self._start_clock()
+        self._sent_stats = None
         try:
             p = require(msg.payload, ("render", "frame", "hash", "settings", "scene"), "SCENE")
             if not isinstance(p["hash"], str) or not is_int(p["frame"]):
@@ -225,6 +231,12 @@ class RenderingActor(Actor):
         current = None if self._eof is None else (self._eof["frame"], self._eof["round"])
         if current is not None and p["frame"] == current[0] and p["round"] < current[1]:
             return  # a round that a newer one has replaced (a re-arm or retry queued before it came)
+        if p.get("abandon") is not None:
+            if self._steal_pending and p["abandon"] == self._ticket and (p["frame"], p["round"]) == current:
+                self._finish_steal_round()  # a STEAL or its answer was lost; a late answer is still honoured
+            return
+        if p.get("remind") and (p["frame"], p["round"]) == current:
+            self._asked = None  # the master has not had this round's request: ask again once there is no work
         if p.get("retry"):
             if self._steal_pending or (p["frame"], p["round"]) != current:
                 return  # a retry of a frame that has ended, or one overtaken by a round in flight
@@ -247,14 +259,27 @@ class RenderingActor(Actor):
         self._tickets += 1
         self._ticket = self._tickets
         self._steal_pending = len(targets)
+        # Every answer comes within a few units' time (a victim answers between two units, each relay adds one):
+        # past that, a STEAL or TRANSFER was lost, and waiting on it would hold the frame up.
+        mean_unit = self._time["trace"] / self._units if self._units else STEAL_RETRY_FIRST
+        self._forget_steal_deadline()
+        self._steal_deadline = self.send_later(
+            max(STEAL_TIMEOUT_FLOOR, STEAL_TIMEOUT_FACTOR * (self._eof["hops"] + 1) * mean_unit), M.END_OF_FRAME,
+            {**self._eof, "abandon": self._ticket})
         for direction, neighbour in targets:
             self.send(neighbour, M.STEAL, {"thief": self.name, "frame": self._eof["frame"], "ticket": self._ticket,
                                            "hops": self._eof["hops"], "direction": direction,
                                            "lost": sorted(self._lost), "path_seconds": self._path_seconds()})
             self._steals_sent += 1
 
+    def _forget_steal_deadline(self) -> None:
+        if self._steal_deadline is not None:
+            self.cancel_later(self._steal_deadline)
+            self._steal_deadline = None
+
     def _finish_steal_round(self) -> None:
         self._steal_pending = 0
+        self._forget_steal_deadline()
         if self.mailbox.count(M.RAY):
             self._retry_delay = 0.0
             self.send("self", M.END_OF_FRAME, self._eof)  # runs after the stolen work: steal again then
@@ -335,8 +360,11 @@ class RenderingActor(Actor):
     @method(M.TERMINATE_ACK)
     def on_terminate_ack(self, msg) -> None:
         frame = msg.payload.get("frame") if isinstance(msg.payload, dict) else None
-        self.send("master", M.STATS, self.frame_stats(frame))
-        self._reset_frame()
+        if self._sent_stats is None or not is_int(frame) or self._sent_stats[0] != frame:
+            self._sent_stats = (frame if is_int(frame) else None, self.frame_stats(frame))
+            self._reset_frame()
+        # Again for a repeated TERMINATE_ACK (the master had not got them): the frame's counters, not the reset ones.
+        self.send("master", M.STATS, self._sent_stats[1])
 
     @method(M.SHUTDOWN)
     def on_shutdown(self, msg) -> None:
@@ -373,6 +401,7 @@ class RenderingActor(Actor):
         self._lost: set[str] = set()
         self._ticket = 0
         self._steal_pending = 0
+        self._forget_steal_deadline()
         self._counters_at_start = Counter(self.counters)
 
     def _path_seconds(self) -> float | None:
