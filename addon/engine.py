@@ -48,6 +48,8 @@ class TroupeRenderEngine(bpy.types.RenderEngine):
         if renderlayer.troupe.denoising_store_passes:
             for name, channels, chan_id, kind in session.DENOISING_PASSES:
                 self.register_pass(scene, renderlayer, name, channels, chan_id, kind)
+        if scene.troupe.use_denoising:
+            self.register_pass(scene, renderlayer, *session.NOISY_PASS)
 
 
 classes = (TroupeRenderEngine,)

@@ -803,8 +803,6 @@ def export_depsgraph(depsgraph) -> Export:
         raise ExportError(f"scene '{scene.name}' has no active camera")
     if scene.render.use_motion_blur:
         warn("motion blur is not supported; the frame is rendered at its own time")
-    if scene.render.film_transparent:
-        warn("a transparent film is not supported; the world is rendered behind the scene")
     writer = _StageWriter(warn)
     for instance in depsgraph.object_instances:
         obj = instance.object

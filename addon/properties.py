@@ -14,6 +14,11 @@ enum_backends = (
 )
 
 
+def _update_render_passes(settings, context):
+    # The compositor's Render Layers node shows a pass's socket only once the engine has registered it again.
+    context.view_layer.update_render_passes()
+
+
 class TroupeRenderSettings(bpy.types.PropertyGroup):
     samples: IntProperty(
         name="Samples",
@@ -45,6 +50,12 @@ class TroupeRenderSettings(bpy.types.PropertyGroup):
                     "the settings; every pixel still gets its first round of samples",
         min=0.0, default=0.0, step=100, unit="TIME_ABSOLUTE",
     )
+    use_denoising: BoolProperty(
+        name="Denoise",
+        description="Denoise the final render (F12, blender -b) with Open Image Denoise on its albedo and normal, "
+                    "as Cycles' Denoise: Combined is the denoised image, the Noisy Image pass the image as rendered",
+        default=False, update=_update_render_passes,
+    )
     preview_samples: IntProperty(
         name="Viewport Samples",
         description="Number of samples per pixel in the 3D viewport's Rendered shading",
@@ -60,6 +71,39 @@ class TroupeRenderSettings(bpy.types.PropertyGroup):
         name="Max Bounces",
         description="Total maximum number of bounces, as in Cycles: 0 renders direct lighting only",
         min=0, max=1024, default=4,
+    )
+    # Cycles' bounce limits by type and clamps, with its names and defaults (Cycles' Total is 12, Troupe's 4).
+    diffuse_bounces: IntProperty(
+        name="Diffuse", description="Maximum number of diffuse reflection bounces, bounded by the total maximum",
+        min=0, max=1024, default=4,
+    )
+    glossy_bounces: IntProperty(
+        name="Glossy", description="Maximum number of glossy reflection bounces, bounded by the total maximum",
+        min=0, max=1024, default=4,
+    )
+    transmission_bounces: IntProperty(
+        name="Transmission",
+        description="Maximum number of transmission (refraction) bounces, bounded by the total maximum",
+        min=0, max=1024, default=12,
+    )
+    transparent_max_bounces: IntProperty(
+        name="Transparent",
+        description="Maximum number of transparent bounces: thin glass sheets crossed and the cut-away parts of "
+                    "cut-outs passed, which the total maximum does not count",
+        min=0, max=1024, default=8,
+    )
+    sample_clamp_direct: FloatProperty(
+        name="Direct Light",
+        description="If non-zero, the maximum value of a direct light sample (the mean of its channels, as "
+                    "Cycles): less noise from bright lights seen by the first surface, at the cost of accuracy",
+        min=0.0, max=1e8, default=0.0,
+    )
+    sample_clamp_indirect: FloatProperty(
+        name="Indirect Light",
+        description="If non-zero, the maximum value of an indirect light sample (the mean of its channels, as "
+                    "Cycles): fewer fireflies, at the cost of accuracy. Cycles' default is 10; Troupe's is off, so "
+                    "that images stay unbiased unless asked",
+        min=0.0, max=1e8, default=0.0,
     )
     seed: IntProperty(
         name="Seed",
@@ -106,11 +150,6 @@ class TroupeRenderSettings(bpy.types.PropertyGroup):
     @classmethod
     def unregister(cls):
         del bpy.types.Scene.troupe
-
-
-def _update_render_passes(settings, context):
-    # The compositor's Render Layers node shows a pass's socket only once the engine has registered it again.
-    context.view_layer.update_render_passes()
 
 
 class TroupeViewLayerSettings(bpy.types.PropertyGroup):

@@ -32,10 +32,13 @@ DRAW_SECONDS = 0.25  # how often the image and the statistics are redrawn
 ACTOR_NICENESS = 10  # below the interface (0), which must keep handling Esc while the actors take every core
 # The passes of the view layer's "Denoising Data", named and laid out as Cycles' (name, channels, ids, type).
 DENOISING_PASSES = (("Denoising Normal", 3, "XYZ", "VECTOR"), ("Denoising Albedo", 3, "RGB", "COLOR"))
+# With Denoise on, Combined is the denoised image and this pass the image as rendered, as in Cycles.
+NOISY_PASS = ("Noisy Image", 4, "RGBA", "COLOR")
 
 
 # Errors whose message is already written for the user; anything else is a bug and gets its traceback printed.
-EXPECTED_ERRORS = ("TroupeError", "ExportError", "SceneError", "RenderFailed", "RayEngineError", "VersionMismatch")
+EXPECTED_ERRORS = ("TroupeError", "ExportError", "SceneError", "RenderFailed", "RayEngineError", "VersionMismatch",
+                   "DenoiseError")
 
 
 def failure_message(err: BaseException, print_traceback: bool = True) -> str:
@@ -84,7 +87,11 @@ def render_settings(scene, features: bool = False):
     return RenderSettings(width=max(1, render.resolution_x * percentage // 100),
                           height=max(1, render.resolution_y * percentage // 100),
                           spp=props.samples, max_depth=props.max_bounces + 2, seed=props.seed,
-                          sampler=props.sampler.lower(), features=features)
+                          sampler=props.sampler.lower(), features=features,
+                          diffuse_bounces=props.diffuse_bounces, glossy_bounces=props.glossy_bounces,
+                          transmission_bounces=props.transmission_bounces,
+                          transparent_bounces=props.transparent_max_bounces, clamp_direct=props.sample_clamp_direct,
+                          clamp_indirect=props.sample_clamp_indirect, film_transparent=render.film_transparent)
 
 
 def render_region(scene, width: int, height: int) -> tuple[int, int, int, int] | None:
@@ -196,6 +203,7 @@ class TileView:
     paths: int  # the tile's paths (pixels × samples)
     rays: int  # the tile's rays
     seconds: float  # the actor's time tracing it
+    alpha: np.ndarray | None = None  # (h, w) float32, a transparent film's
 
 
 class Film:
@@ -215,6 +223,7 @@ class Film:
         self.width, self.height = x1 - x0, y1 - y0
         self.camera_to_world = camera_to_world
         self.rgb = np.zeros((self.height, self.width, 3), np.float32)
+        self.alpha = np.ones((self.height, self.width), np.float32)  # a transparent film's tiles bring theirs
         self.features = None if camera_to_world is None else np.zeros((2, self.height, self.width, 3), np.float32)
         self._dirty: list[int] | None = None  # x0, y0, x1, y1 of what changed since the last draw, in the result
         self._drawn = 0.0
@@ -224,6 +233,8 @@ class Film:
         x0, y0 = view.x0 - self.region[0], view.y0 - self.region[1]
         x1, y1 = x0 + w, y0 + h
         self.rgb[y0:y1, x0:x1] = view.rgb
+        if view.alpha is not None:
+            self.alpha[y0:y1, x0:x1] = view.alpha
         if self.features is not None and view.albedo is not None:
             self.features[0, y0:y1, x0:x1] = view.albedo
             self.features[1, y0:y1, x0:x1] = view.normal
@@ -240,22 +251,35 @@ class Film:
         self._dirty, self._drawn = None, now
         return True
 
-    def finish(self, result) -> None:
-        """The finished frame (a RenderResult), bitwise the backend's image."""
+    def finish(self, result, denoise: bool = False) -> None:
+        """The finished frame (a RenderResult), bitwise the backend's image; with `denoise`, Combined is that image
+        denoised and the Noisy Image pass (NOISY_PASS) the backend's image."""
         x0, y0, x1, y1 = self.region
         rgb, albedo, normal = (None if a is None else a[y0:y1, x0:x1] for a in (result.image, result.albedo,
                                                                                  result.normal))
-        self._write(0, 0, rgb, None if self.features is None else (albedo, normal))
+        noisy = None
+        if denoise:
+            from troupe.backend.frame.denoise import denoise as denoised
 
-    def _write(self, x0: int, y0: int, rgb: np.ndarray, features=None) -> None:
+            rgb, noisy = denoised(rgb, albedo, normal), rgb
+        if result.alpha is not None:
+            self.alpha = result.alpha[y0:y1, x0:x1]
+        self._write(0, 0, rgb, None if self.features is None else (albedo, normal), noisy)
+
+    def _write(self, x0: int, y0: int, rgb: np.ndarray, features=None, noisy: np.ndarray | None = None) -> None:
         height, width = rgb.shape[:2]
         rgba = np.ones((height, width, 4), np.float32)
         # Blender's rows run bottom to top; the backend's top to bottom.
         rgba[..., :3] = rgb[::-1]
+        rgba[..., 3] = self.alpha[y0:y0 + height, x0:x0 + width][::-1]  # premultiplied, as Blender holds Combined
         result = self.engine.begin_result(x0, self.height - y0 - height, width, height)
         try:
             passes = result.layers[0].passes
             _set_pixels(passes["Combined"], rgba)
+            if noisy is not None:
+                rgba = rgba.copy()
+                rgba[..., :3] = noisy[::-1]
+                _set_pixels(passes[NOISY_PASS[0]], rgba)
             if features is not None:
                 albedo, normal = features
                 normal = camera_space(normal, self.camera_to_world)
@@ -367,7 +391,8 @@ class FrameJob:
         if self.cancelled.is_set():
             raise Cancelled()
         u = tile.unit
-        self.tiles.put(TileView(u.x0, u.y0, *rasterizer.tile_preview(u), u.paths, tile.rays, tile.seconds))
+        self.tiles.put(TileView(u.x0, u.y0, *rasterizer.tile_preview(u), u.paths, tile.rays, tile.seconds,
+                                rasterizer.tile_alpha(u)))
 
     def _run(self, render) -> None:
         from troupe.backend.frame.master import RenderCancelled
@@ -433,7 +458,12 @@ class Session:
         props = scene.troupe
         frame = scene.frame_current
         passes = bool(depsgraph.view_layer.troupe.denoising_store_passes)
-        settings = render_settings(scene, features=passes)
+        denoise = props.use_denoising
+        if denoise:  # before any work, so that a missing package costs no export and no render
+            from troupe.backend.frame.denoise import require_denoiser
+
+            require_denoiser()
+        settings = render_settings(scene, features=passes or denoise)
         region = render_region(scene, settings.width, settings.height)
         sampling = Sampling.of(scene)
         engine.update_stats("", "Troupe | Exporting the scene")
@@ -449,6 +479,8 @@ class Session:
         if passes:  # the render result holds only Combined unless the engine adds its passes, as Cycles does
             for name, channels, chan_id, _ in DENOISING_PASSES:
                 engine.add_pass(name, channels, chan_id, layer=depsgraph.view_layer.name)
+        if denoise:
+            engine.add_pass(*NOISY_PASS[:3], layer=depsgraph.view_layer.name)
         film = Film(engine, settings.width, settings.height, scene_data.camera.to_world if passes else None, region)
         steal, seed_frame = props.use_load_balancing, noise_frame(scene)  # read here: bpy is not for other threads
         job = FrameJob(backend, lambda on_tile: render_frame(backend, scene_data, settings, sampling, region=region,
@@ -468,7 +500,9 @@ class Session:
             return
         if job.error is not None:
             raise job.error
-        film.finish(job.result)
+        if denoise:
+            engine.update_stats("", "Troupe | Denoising")
+        film.finish(job.result, denoise)
         self.last_result = job.result
         engine.update_progress(1.0)
         engine.update_stats("", f"Troupe | Sample {progress.samples}/{settings.spp} | {job.result.actors} actors "

@@ -83,6 +83,25 @@ class TROUPE_PT_sampling_render(TroupeButtonsPanel, bpy.types.Panel):
         column.prop(settings, "time_limit")
 
 
+class TROUPE_PT_sampling_render_denoise(TroupeButtonsPanel, bpy.types.Panel):
+    bl_label = "Denoise"
+    bl_parent_id = "TROUPE_PT_sampling_render"
+    bl_options = {"DEFAULT_CLOSED"}
+
+    def draw_header(self, context):
+        self.layout.prop(context.scene.troupe, "use_denoising", text="")
+
+    def draw(self, context):
+        layout = self.layout
+        layout.use_property_split = True
+        layout.use_property_decorate = False
+        layout.active = context.scene.troupe.use_denoising
+        # Troupe has one denoiser and one set of inputs, where Cycles offers a choice of each.
+        column = layout.column(align=True)
+        column.label(text="Denoiser: Open Image Denoise")
+        column.label(text="Passes: Albedo and Normal")
+
+
 class TROUPE_PT_sampling_advanced(TroupeButtonsPanel, bpy.types.Panel):
     bl_label = "Advanced"
     bl_parent_id = "TROUPE_PT_sampling"
@@ -103,10 +122,48 @@ class TROUPE_PT_light_paths(TroupeButtonsPanel, bpy.types.Panel):
     bl_label = "Light Paths"
 
     def draw(self, context):
+        pass  # the settings are in the subpanels, as Cycles' are
+
+
+class TROUPE_PT_light_paths_max_bounces(TroupeButtonsPanel, bpy.types.Panel):
+    bl_label = "Max Bounces"
+    bl_parent_id = "TROUPE_PT_light_paths"
+
+    def draw(self, context):
         layout = self.layout
         layout.use_property_split = True
         layout.use_property_decorate = False
-        layout.prop(context.scene.troupe, "max_bounces", text="Total")
+        settings = context.scene.troupe
+        layout.prop(settings, "max_bounces", text="Total")
+        column = layout.column(align=True)
+        for name in ("diffuse_bounces", "glossy_bounces", "transmission_bounces"):
+            column.prop(settings, name)
+        layout.prop(settings, "transparent_max_bounces", text="Transparent")
+
+
+class TROUPE_PT_light_paths_clamping(TroupeButtonsPanel, bpy.types.Panel):
+    bl_label = "Clamping"
+    bl_parent_id = "TROUPE_PT_light_paths"
+
+    def draw(self, context):
+        layout = self.layout
+        layout.use_property_split = True
+        layout.use_property_decorate = False
+        column = layout.column(align=True)
+        column.prop(context.scene.troupe, "sample_clamp_direct")
+        column.prop(context.scene.troupe, "sample_clamp_indirect")
+
+
+class TROUPE_PT_film(TroupeButtonsPanel, bpy.types.Panel):
+    bl_label = "Film"
+    bl_options = {"DEFAULT_CLOSED"}
+
+    def draw(self, context):
+        layout = self.layout
+        layout.use_property_split = True
+        layout.use_property_decorate = False
+        # Blender's own setting, which Cycles reads too: the world seen by the camera is alpha 0.
+        layout.prop(context.scene.render, "film_transparent", text="Transparent")
 
 
 class TROUPE_PT_performance(TroupeButtonsPanel, bpy.types.Panel):
@@ -139,8 +196,10 @@ class TROUPE_PT_passes(TroupeButtonsPanel, bpy.types.Panel):
         layout.prop(context.view_layer.troupe, "denoising_store_passes")
 
 
-classes = (TROUPE_PT_sampling, TROUPE_PT_sampling_viewport, TROUPE_PT_sampling_render, TROUPE_PT_sampling_advanced,
-           TROUPE_PT_light_paths, TROUPE_PT_performance, TROUPE_PT_passes)
+classes = (TROUPE_PT_sampling, TROUPE_PT_sampling_viewport, TROUPE_PT_sampling_render,
+           TROUPE_PT_sampling_render_denoise, TROUPE_PT_sampling_advanced,
+           TROUPE_PT_light_paths, TROUPE_PT_light_paths_max_bounces, TROUPE_PT_light_paths_clamping, TROUPE_PT_film,
+           TROUPE_PT_performance, TROUPE_PT_passes)
 
 
 def borrowed_panels():

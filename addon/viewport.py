@@ -471,8 +471,9 @@ def viewport_options(scene, context) -> ViewportOptions:
 
     props, pixel_size = scene.troupe, scene.render.preview_pixel_size
     pixels = context.preferences.system.pixel_size if pixel_size == "AUTO" else int(pixel_size)
-    return ViewportOptions(render_settings(scene), props.preview_samples, props.preview_start_resolution,
-                           max(1, int(round(pixels))))
+    # The viewport draws an opaque image: a transparent film would leave the world black there, not see-through.
+    settings = replace(render_settings(scene), film_transparent=False)
+    return ViewportOptions(settings, props.preview_samples, props.preview_start_resolution, max(1, int(round(pixels))))
 
 
 class ViewportSession:

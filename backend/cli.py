@@ -3,7 +3,9 @@
     troupe render SCENE -o OUT.exr [--spp N] [--actors N] [--resolution WxH] [--max-depth N] [--seed N]
                   [--sampler sobol|independent] [--camera PRIM]
                   [--no-steal] [--png OUT.png] [--stats] [--passes] [--backend local|ray|ray://HOST:PORT]
-                  [--noise-threshold X] [--min-spp N]
+                  [--noise-threshold X] [--min-spp N] [--denoise]
+                  [--diffuse-bounces N] [--glossy-bounces N] [--transmission-bounces N] [--transparent-bounces N]
+                  [--clamp-direct X] [--clamp-indirect X] [--transparent]
     troupe blender ...        install or manage the Blender add-on (troupe.addon.install)
     troupe scenes build       regenerate the converted and analytic scenes in scenes/
     troupe warm               compile the tracer's kernels into this host's cache (set-up does this once)
@@ -64,6 +66,13 @@ def _threshold(text: str) -> float:
     return value
 
 
+def _bounce_limit(text: str) -> int:
+    value = int(text)
+    if value < -1:
+        raise argparse.ArgumentTypeError(f"must be an integer ≥ -1 (-1: no limit), not {text}")
+    return value
+
+
 def parser() -> argparse.ArgumentParser:
     from .frame.master import SAMPLES_PER_UNIT, TILE_SIZE
     from .render.work import SAMPLERS
@@ -86,6 +95,21 @@ def parser() -> argparse.ArgumentParser:
                              "settings' camera, else the first camera, else a view framing the whole scene)")
     render.add_argument("--max-depth", type=int, default=6,
                         help="path length as in Mitsuba: 1 emitters only, 2 direct light, -1 unbounded (default 6)")
+    for kind, what in (("diffuse", "diffuse"), ("glossy", "glossy (specular reflection)"),
+                       ("transmission", "transmission (refraction)"),
+                       ("transparent", "transparent (thin sheets crossed, cut-outs' masked parts passed)")):
+        render.add_argument(f"--{kind}-bounces", type=_bounce_limit, default=-1, metavar="N",
+                            help=f"most {what} bounces, as Cycles' Light Paths (-1: no limit but --max-depth; "
+                                 f"default -1)")
+    render.add_argument("--clamp-direct", type=_threshold, default=0.0, metavar="X",
+                        help="Cycles' Clamp Direct: the most a direct-light contribution's channels may average "
+                             "(0: off)")
+    render.add_argument("--clamp-indirect", type=_threshold, default=0.0, metavar="X",
+                        help="Cycles' Clamp Indirect: the most an indirect contribution's channels may average "
+                             "(0: off)")
+    render.add_argument("--transparent", action="store_true",
+                        help="a transparent film, as Cycles' Film > Transparent: the world seen by camera rays is "
+                             "alpha 0 (it still lights the scene); the EXR is RGBA (premultiplied), the PNG RGBA")
     render.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     render.add_argument("--sampler", choices=SAMPLERS, default="sobol",
                         help="sobol: scrambled Sobol points, stratified across each pixel's samples (default); "
@@ -100,6 +124,10 @@ def parser() -> argparse.ArgumentParser:
     render.add_argument("--passes", action="store_true",
                         help="also write the denoising features as EXR layers albedo.R/G/B and normal.X/Y/Z "
                              "(world-space shading normal)")
+    render.add_argument("--denoise", action="store_true",
+                        help="denoise with Open Image Denoise (the pyoidn package) on the albedo and normal: the "
+                             "EXR's main layer and the PNG are the denoised image, the layer 'Noisy Image.R/G/B' "
+                             "the image as rendered")
     render.add_argument("--tile", type=_positive, default=TILE_SIZE, help=f"work unit tile size (default {TILE_SIZE})")
     render.add_argument("--samples-per-unit", type=_positive, default=SAMPLES_PER_UNIT,
                         help=f"samples per work unit (default {SAMPLES_PER_UNIT})")
@@ -141,6 +169,7 @@ def main(argv: list[str] | None = None) -> int:
 def _render(args) -> int:
     from .engines.faults import Faults, FaultSpecError
     from .frame.adaptive import render_adaptive
+    from .frame.denoise import DenoiseError, denoise, require_denoiser
     from .frame.image_io import write_exr, write_png
     from .frame.master import RenderFailed
     from .scene.usd_loader import SceneError, load_usd
@@ -159,7 +188,16 @@ def _render(args) -> int:
         logging.getLogger("troupe").warning("%s", warning)
     width, height = args.resolution or tuple(scene.camera.resolution)
     settings = RenderSettings(width, height, spp=args.spp, max_depth=args.max_depth, seed=args.seed,
-                              sampler=args.sampler, features=args.passes)
+                              sampler=args.sampler, features=args.passes or args.denoise,
+                              diffuse_bounces=args.diffuse_bounces, glossy_bounces=args.glossy_bounces,
+                              transmission_bounces=args.transmission_bounces,
+                              transparent_bounces=args.transparent_bounces, clamp_direct=args.clamp_direct,
+                              clamp_indirect=args.clamp_indirect, film_transparent=args.transparent)
+    if args.denoise:  # before the render, so that a missing package costs none
+        try:
+            require_denoiser()
+        except DenoiseError as err:
+            raise UsageError(str(err)) from None
     for output in filter(None, (args.output, args.png)):  # checked first, so that no render is lost
         try:
             output.parent.mkdir(parents=True, exist_ok=True)
@@ -190,14 +228,24 @@ def _render(args) -> int:
         except cluster_errors as err:  # the cluster cannot host the render: versions differ, no CPUs, no connection
             bar.close()
             raise UsageError(str(err)) from None
-    write_exr(args.output, result.image, {
+    image, layers = result.image, {}
+    if args.passes:
+        layers.update(albedo=("RGB", result.albedo), normal=("XYZ", result.normal))
+    if args.denoise:  # as Cycles writes it: the denoised image is the main one, the raw one its "Noisy Image"
+        try:
+            image, layers["Noisy Image"] = denoise(result.image, result.albedo, result.normal), ("RGB", result.image)
+        except DenoiseError as err:
+            print(f"troupe: render failed: {err}", file=sys.stderr)
+            return EXIT_FAILED
+    write_exr(args.output, image, {
         "troupeVersion": version(), "scene": str(path), "samples": args.spp, "maxDepth": args.max_depth,
         "seed": args.seed, "sampler": args.sampler, "frame": args.frame, "actors": result.actors,
         "renderSeconds": result.seconds,
-        "loadBalancing": "steal" if args.steal else "none", **_adaptive_metadata(args, result)},
-        {"albedo": ("RGB", result.albedo), "normal": ("XYZ", result.normal)} if args.passes else None)
+        "loadBalancing": "steal" if args.steal else "none", **_adaptive_metadata(args, result),
+        **({"denoiser": "Open Image Denoise"} if args.denoise else {})},
+        layers or None, alpha=result.alpha)
     if args.png:
-        write_png(args.png, result.image)
+        write_png(args.png, image, result.alpha)
     print(f"troupe: wrote {args.output} ({width}×{height}, {args.spp} spp, {result.actors} actors, "
           f"{result.seconds:.2f} s)", file=sys.stderr)
     if args.stats:

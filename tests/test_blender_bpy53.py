@@ -1,7 +1,7 @@
-"""The add-on's bpy tests on Blender 5.3 too: the export, render, passes, region, sampling and extension tests
-(FILES), which run in the bpy module (5.0.1 in this suite's .venv, Python 3.11), run again in .venv-bpy53 (bpy 5.3,
-Python 3.13, made by scripts/setup-bpy53.sh), as one pytest run in a subprocess, and each of those files is a test
-here that passes only if all of its tests passed there."""
+"""The add-on's bpy tests on Blender 5.3 too: the export, render, passes, region, sampling, denoise, light paths and
+extension tests (FILES), which run in the bpy module (5.0.1 in this suite's .venv, Python 3.11), run again in
+.venv-bpy53 (bpy 5.3, Python 3.13, made by scripts/setup-bpy53.sh), as one pytest run in a subprocess, and each of
+those files is a test here that passes only if all of its tests passed there."""
 from __future__ import annotations
 
 import os
@@ -22,7 +22,7 @@ PYTHON = ROOT / ".venv-bpy53" / "bin" / "python"
 # test_blender_viewport_gui.py drive Debian's Blender 3.4.1, and test_blender_install.py needs no Blender.
 FILES = ("test_blender_export.py", "test_blender_render.py", "test_blender_passes.py", "test_blender_extension.py",
          "test_blender_textures.py", "test_blender_viewport.py", "test_blender_thin_wall.py", "test_blender_region.py",
-         "test_blender_sampling.py")
+         "test_blender_sampling.py", "test_blender_denoise.py", "test_blender_light_paths.py")
 
 
 @pytest.fixture(scope="module")

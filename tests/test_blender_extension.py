@@ -1,7 +1,7 @@
 """The Blender 4.2+ extension: build_extension.py's zips, one per Python and platform, hold the wheels of that Python
 and platform with their dependencies, pass Blender's own validation, install only on the Blenders that run their
 Python, and the one for the running bpy (5.0.1 here, 5.3 in test_blender_bpy53.py's run) installs into its
-extension repository under a fresh HOME, registers the Troupe engine and renders."""
+extension repository under a fresh HOME, registers the Troupe engine and renders, denoised by the zip's pyoidn."""
 from __future__ import annotations
 
 import importlib.metadata
@@ -63,9 +63,16 @@ scene.camera = camera
 scene.render.engine = "TROUPE"
 scene.render.resolution_x = scene.render.resolution_y = 16
 scene.troupe.samples, scene.troupe.actors = 4, 1
+scene.troupe.use_denoising = True
+# Blender puts the extensions' site-packages before the others when it starts with one installed; installed just now,
+# it was appended after this venv's, whose own pyoidn would be the one that the denoise imports.
+extension_site = next(p for p in sys.path if "/extensions/.local/lib/" in p)
+sys.path.remove(extension_site)
+sys.path.insert(0, extension_site)
 scene.render.filepath = sys.argv[-1]
 scene.render.image_settings.file_format = "OPEN_EXR"
 bpy.ops.render.render(write_still=True)
+print("DENOISED-BY", sys.modules["pyoidn"].__file__)
 """
 
 
@@ -153,7 +160,8 @@ def test_each_zip_holds_the_addon_and_the_wheels_of_its_python_and_platform_with
     assert "build_extension.py" not in names and not any("__pycache__" in n for n in names)
     wheels = sorted(n for n in names if n.startswith("wheels/"))
     assert sorted(manifest["wheels"]) == [f"./{w}" for w in wheels]
-    expected = {"embreex", "llvmlite", "msgpack", "numba", "openexr", "openimageio", "tqdm", "troupe"}
+    expected = {"embreex", "llvmlite", "msgpack", "numba", "openexr", "openimageio", "tqdm", "troupe",
+                "pyoidn", "cffi", "pycparser"}  # pyoidn's own: cffi, and cffi's pycparser
     if platform == "windows-x64":
         expected.add("colorama")  # tqdm's, on Windows only
     assert {w.split("/")[1].split("-")[0].lower() for w in wheels} == expected  # no numpy: Blender bundles it
@@ -161,7 +169,8 @@ def test_each_zip_holds_the_addon_and_the_wheels_of_its_python_and_platform_with
     platform_tag = {"linux-x64": "_x86_64", "windows-x64": "win_amd64", "macos-arm64": "_arm64"}[platform]
     for wheel in wheels:
         *_, python_tag, _abi, platform_tags = wheel[:-len(".whl")].split("-")
-        assert (python_tag, platform_tags) in {(tag, platform_tags), ("py3", "any"), ("py2.py3", "any")}, wheel
+        # py3 with a platform: a wheel for any Python that loads its platform's library by cffi (pyoidn's OIDN).
+        assert python_tag in {tag, "py3", "py2.py3"}, wheel
         assert platform_tags == "any" or platform_tags.endswith(platform_tag), wheel
     assert manifest["platforms"] == [platform]
     assert "network" in manifest["permissions"]  # the Remote backend's connection
@@ -220,7 +229,8 @@ def test_the_extension_for_this_python_installs_registers_troupe_and_renders(zip
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
     assert "ENGINE-MODULES ['bl_ext.user_default.troupe.engine']" in done.stdout
     site = next((home / ".config" / "blender").glob(f"*/extensions/.local/lib/python{PYTHON}/site-packages"))
-    assert {"embreex", "llvmlite", "msgpack", "numba", "troupe"} <= {p.name for p in site.iterdir()}
+    assert {"embreex", "llvmlite", "msgpack", "numba", "troupe", "pyoidn", "cffi"} <= {p.name for p in site.iterdir()}
+    assert f"DENOISED-BY {site / 'pyoidn' / '__init__.py'}" in done.stdout
     import OpenEXR
 
     with OpenEXR.File(str(image)) as exr:

@@ -27,12 +27,13 @@ def names(specs):
 def test_a_blender_without_numpy_or_pxr_gets_both_with_numpy_pinned_to_troupes_own():
     specs = install.requirements(blender(numpy=False, pxr=False))
     assert f"numpy=={importlib.metadata.version('numpy')}" in specs
-    assert names(specs) == ["OpenEXR", "embreex", "msgpack", "numba", "numpy", "openimageio", "tqdm", "usd-core"]
+    assert names(specs) == ["OpenEXR", "embreex", "msgpack", "numba", "numpy", "openimageio", "pyoidn", "tqdm",
+                            "usd-core"]
 
 
 def test_blenders_bundled_numpy_and_pxr_are_kept_and_ray_comes_only_with_cluster():
     assert names(install.requirements(blender(numpy=True, pxr=True))) == ["OpenEXR", "embreex", "msgpack", "numba",
-                                                                       "openimageio", "tqdm"]
+                                                                       "openimageio", "pyoidn", "tqdm"]
     with_cluster = install.requirements(blender(numpy=True, pxr=True), cluster=True)
     assert "ray" in names(with_cluster) and "pytest" not in names(with_cluster)
 

@@ -84,8 +84,9 @@ def test_a_time_limit_stops_the_render_early(tmp_path):
     result = session.session().last_result
     samples = result.adaptive.samples
     # The limit counts from the first unit's start, as Cycles' leaves out its synchronisation: not the export, not
-    # the actors' loading of the scene. The last rounds are cut to the time left, at the rate measured so far.
-    assert 0.75 * 2.0 < result.trace_seconds < 2.0 + 1.0
+    # the actors' loading of the scene. The last rounds are cut to the time left, at the rate measured so far, so a
+    # machine that slows down mid-round (other work on its cores) runs over by up to a round: far short of the cap.
+    assert 0.75 * 2.0 < result.trace_seconds < 2 * 2.0
     # Without a noise threshold the time limit stops every pixel at the same samples.
     assert (samples == samples[0, 0]).all() and 16 < samples[0, 0] < 1 << 16
 

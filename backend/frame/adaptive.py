@@ -129,6 +129,7 @@ class AdaptiveResult:
     # The denoising features, means over each pixel's samples as the image is (None unless settings.features).
     albedo: np.ndarray | None = None  # (H, W, 3) float32
     normal: np.ndarray | None = None  # (H, W, 3) float32
+    alpha: np.ndarray | None = None  # (H, W) float32, a transparent film's (None unless settings.film_transparent)
 
     @property
     def paths(self) -> int:
@@ -267,7 +268,7 @@ class AdaptiveSampler:
         frame_image = rasterizer.result()
         return AdaptiveResult(frame_image.image, frame_image.even, frame_image.odd, rasterizer.samples(),
                               dict(self.errors), list(self.rounds), self.floor or 0.0, frame_image.albedo,
-                              frame_image.normal)
+                              frame_image.normal, frame_image.alpha)
 
 
 def trace_adaptive(tracer, settings: RenderSettings, noise_threshold: float, min_spp: int = SAMPLES_PER_UNIT, *,

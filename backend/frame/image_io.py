@@ -1,4 +1,4 @@
-"""Images on disk: OpenEXR float32 RGB with metadata (the renderer's output), and an 8-bit sRGB PNG preview.
+"""Images on disk: OpenEXR float32 RGB(A) with metadata (the renderer's output), and an 8-bit sRGB PNG preview.
 
 The PNG writer is zlib and struct only: a preview needs nothing a dependency would add.
 """
@@ -17,12 +17,18 @@ _STANDARD_ATTRIBUTES = {"channels", "compression", "dataWindow", "displayWindow"
 
 
 def write_exr(path: str | Path, rgb: np.ndarray, metadata: dict[str, int | float | str] | None = None,
-              layers: dict[str, tuple[str, np.ndarray]] | None = None) -> None:
+              layers: dict[str, tuple[str, np.ndarray]] | None = None, alpha: np.ndarray | None = None) -> None:
     """Write an (H, W, 3) image as float32 R, G, B channels (ZIP compression), with `metadata` as header
     attributes (int, float or str values). `layers` adds channel layers: {"normal": ("XYZ", array)} writes an
-    (H, W, 3) array as channels normal.X, normal.Y, normal.Z."""
+    (H, W, 3) array as channels normal.X, normal.Y, normal.Z. `alpha` (H, W) adds an A channel; the colour is
+    then premultiplied by it, as OpenEXR's convention (and a transparent film's render) has it."""
     rgb = _as_rgb(rgb)
-    channels = {"RGB": np.ascontiguousarray(rgb, np.float32)}
+    if alpha is None:
+        channels = {"RGB": np.ascontiguousarray(rgb, np.float32)}
+    elif np.shape(alpha) != rgb.shape[:2]:
+        raise ValueError(f"alpha must be the image's size {rgb.shape[:2]}, not {np.shape(alpha)}")
+    else:
+        channels = {"RGBA": np.ascontiguousarray(np.dstack([rgb, alpha]), np.float32)}
     for layer, (names, values) in (layers or {}).items():
         values = _as_rgb(values)
         if values.shape != rgb.shape or len(names) != 3:
@@ -48,8 +54,8 @@ def read_exr(path: str | Path) -> tuple[np.ndarray, dict]:
         with OpenEXR.File(str(path)) as exr:
             header = dict(exr.header())  # the File clears its own dict when it closes
             channels = exr.channels()
-            if "RGB" in channels:
-                rgb = channels["RGB"].pixels
+            if "RGB" in channels or "RGBA" in channels:
+                rgb = channels["RGB" if "RGB" in channels else "RGBA"].pixels
             elif all(c in channels for c in "RGB"):
                 rgb = np.stack([channels[c].pixels for c in "RGB"], axis=-1)
             else:
@@ -67,17 +73,25 @@ def srgb_encode(linear: np.ndarray) -> np.ndarray:
     return np.round(encoded * 255.0).astype(np.uint8)
 
 
-def write_png(path: str | Path, rgb: np.ndarray) -> None:
-    """Write an (H, W, 3) linear image as an 8-bit sRGB PNG."""
-    pixels = srgb_encode(_as_rgb(rgb))
-    height, width, _ = pixels.shape
+def write_png(path: str | Path, rgb: np.ndarray, alpha: np.ndarray | None = None) -> None:
+    """Write an (H, W, 3) linear image as an 8-bit sRGB PNG; with `alpha` (H, W), the image premultiplied by it,
+    as RGBA with straight alpha, as PNG stores it (where alpha is 0 the colour is 0)."""
+    rgb = _as_rgb(rgb)
+    if alpha is None:
+        pixels = srgb_encode(rgb)
+    else:
+        a = np.clip(np.nan_to_num(np.asarray(alpha, np.float64)), 0.0, 1.0)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            straight = np.where(a[..., None] > 0.0, rgb / a[..., None], 0.0)
+        pixels = np.dstack([srgb_encode(straight), np.round(a * 255.0).astype(np.uint8)])
+    height, width, depth = pixels.shape
     # Each scanline starts with its filter type; 0 (none) keeps the writer trivial and zlib does the rest.
-    raw = np.concatenate([np.zeros((height, 1), np.uint8), pixels.reshape(height, width * 3)], axis=1)
+    raw = np.concatenate([np.zeros((height, 1), np.uint8), pixels.reshape(height, width * depth)], axis=1)
 
     def chunk(kind: bytes, data: bytes) -> bytes:
         return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
 
-    ihdr = struct.pack(">IIBBBBB", width, height, 8, 2, 0, 0, 0)  # 8-bit RGB, no interlace
+    ihdr = struct.pack(">IIBBBBB", width, height, 8, 2 if depth == 3 else 6, 0, 0, 0)  # 8-bit RGB(A), no interlace
     srgb = struct.pack(">B", 0)  # sRGB chunk, perceptual intent: viewers need not guess the encoding
     Path(path).write_bytes(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"sRGB", srgb)
                            + chunk(b"IDAT", zlib.compress(raw.tobytes(), 6)) + chunk(b"IEND", b""))

@@ -10,8 +10,9 @@ running. The shapes, by message type:
     HELLO (reply)      {"render", "hash", "load", "bvh", "bvh_built"}: the actor holds the scene and its BVH;
                        "bvh_built" is true where it built the BVH anew for this SCENE
     RAY                a work unit: [unit_id, frame, x0, y0, x1, y1, s0, s1]
-    TILE               {"unit", "even", "odd", "seconds", "rays", "albedo"?, "normal"?}; the denoising features
-                       "albedo" and "normal" travel only when the frame's settings ask for them
+    TILE               {"unit", "even", "odd", "seconds", "rays", "albedo"?, "normal"?, "alpha"?}; the denoising
+                       features "albedo" and "normal", and a transparent film's "alpha", travel only when the
+                       frame's settings ask for them
     END_OF_FRAME       {"frame", "round", "steal", "hops", "lost"}
     STEAL              {"thief", "frame", "ticket", "hops", "direction", "lost"}
     TRANSFER           {"frame", "ticket", "units"}: an empty list of units says the steal failed
@@ -27,7 +28,7 @@ import math
 
 import numpy as np
 
-from ..render.work import RenderSettings, TileResult, WorkUnit
+from ..render.work import BOUNCE_KINDS, RenderSettings, TileResult, WorkUnit
 
 
 class PayloadError(ValueError):
@@ -57,10 +58,16 @@ def check_unit_within(unit: WorkUnit, settings: RenderSettings) -> None:
                            f"pixels at {settings.spp} spp")
 
 
+# Light-path settings, which a frame's settings may leave out (RenderSettings' defaults: no limits, no clamp).
+LIGHT_PATH_INTS = tuple(f"{kind}_bounces" for kind in BOUNCE_KINDS)
+LIGHT_PATH_FLOATS = ("clamp_direct", "clamp_indirect")
+
+
 def settings_to_wire(settings: RenderSettings) -> dict:
     return {"width": settings.width, "height": settings.height, "spp": settings.spp,
             "max_depth": settings.max_depth, "seed": settings.seed, "sampler": settings.sampler,
-            "features": settings.features}
+            "features": settings.features, "film_transparent": settings.film_transparent,
+            **{k: getattr(settings, k) for k in LIGHT_PATH_INTS + LIGHT_PATH_FLOATS}}
 
 
 def settings_from_wire(value: object) -> RenderSettings:
@@ -70,8 +77,16 @@ def settings_from_wire(value: object) -> RenderSettings:
     sampler = value.get("sampler")
     if not isinstance(sampler, str):  # not compared with the samplers' names as it came: an array's == is no bool
         raise PayloadError(f"render settings: the sampler is a name, not {sampler!r:.40}")
-    try:  # RenderSettings checks the sampler and the features flag itself
-        return RenderSettings(**{k: int(value[k]) for k in fields}, sampler=sampler, features=value.get("features"))
+    optional = {k: value[k] for k in (*LIGHT_PATH_INTS, *LIGHT_PATH_FLOATS, "film_transparent") if k in value}
+    for k in LIGHT_PATH_INTS:
+        if k in optional and not is_int(optional[k]):
+            raise PayloadError(f"render settings: {k} must be an integer, not {optional[k]!r:.40}")
+    for k in LIGHT_PATH_FLOATS:
+        if k in optional and (not isinstance(optional[k], (int, float)) or isinstance(optional[k], bool)):
+            raise PayloadError(f"render settings: {k} must be a number, not {optional[k]!r:.40}")
+    try:  # RenderSettings checks the sampler, the flags and the ranges itself
+        return RenderSettings(**{k: int(value[k]) for k in fields}, sampler=sampler, features=value.get("features"),
+                              **optional)
     except ValueError as err:
         raise PayloadError(f"render settings: {err}") from None
 
@@ -81,6 +96,8 @@ def tile_to_wire(tile: TileResult) -> dict:
              "rays": int(tile.rays)}
     if tile.albedo is not None:
         value.update(albedo=tile.albedo, normal=tile.normal)
+    if tile.alpha is not None:
+        value["alpha"] = tile.alpha
     return value
 
 
@@ -100,6 +117,11 @@ def tile_from_wire(value: object) -> TileResult:
             raise PayloadError(f"TILE of unit {unit.unit_id}: {key} must be floats of shape ({unit.height}, "
                                f"{unit.width}, 3), not {getattr(array, 'dtype', '')}{shape}")
         buffers[key] = array.astype(np.float32, copy=False)
+    alpha = value.get("alpha")
+    if alpha is not None and (not isinstance(alpha, np.ndarray) or alpha.shape != (unit.height, unit.width) or
+                              alpha.dtype.kind != "f"):
+        raise PayloadError(f"TILE of unit {unit.unit_id}: alpha must be floats of shape ({unit.height}, "
+                           f"{unit.width}), not {getattr(alpha, 'dtype', '')}{getattr(alpha, 'shape', '')}")
     seconds, rays = value.get("seconds", 0.0), value.get("rays", 0)
     # The master scales its time limits by the slowest unit's seconds: a value that is no time at all must not
     # reach them.
@@ -108,7 +130,7 @@ def tile_from_wire(value: object) -> TileResult:
     if not is_int(rays) or rays < 0:
         raise PayloadError(f"TILE of unit {unit.unit_id}: rays must be an integer ≥ 0, not {rays!r:.40}")
     return TileResult(unit, buffers["even"], buffers["odd"], float(seconds), int(rays), buffers["albedo"],
-                      buffers["normal"])
+                      buffers["normal"], None if alpha is None else alpha.astype(np.float32, copy=False))
 
 
 def require(value: object, keys: tuple[str, ...], what: str) -> dict:

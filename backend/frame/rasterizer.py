@@ -4,9 +4,10 @@ Floating-point addition is not associative, so the order of the sums is fixed: e
 ranges in ascending order, in float64, and a range that arrives early waits until the ranges before it are in.
 The finished image is (even + odd) / n rounded once to float32, n the samples of the pixel's tile (the frame's spp,
 unless adaptive sampling stopped the tile early: `extend` adds a round's units to the frame), bitwise the same for
-any number of actors, any stealing, any re-issued unit; so are the denoising features' images (albedo, normal),
-summed the same way. It is the one accumulator of a frame: the engines' results, a progressive display
-(`tile_preview`) and the adaptive planner (`tile_sums`) all read it.
+any number of actors, any stealing, any re-issued unit; so are the denoising features' images (albedo, normal) and a
+transparent film's alpha, summed the same way. The frame has alpha once a tile carries it (a transparent film's
+tiles all do), so whoever makes the rasterizer need not say. It is the one accumulator of a frame: the engines'
+results, a progressive display (`tile_preview`, `tile_alpha`) and the adaptive planner (`tile_sums`) all read it.
 """
 from __future__ import annotations
 
@@ -29,6 +30,7 @@ class FrameImage:
     odd: np.ndarray  # (H, W, 3) float32, all zero when spp == 1
     albedo: np.ndarray | None = None  # (H, W, 3) float32
     normal: np.ndarray | None = None  # (H, W, 3) float32
+    alpha: np.ndarray | None = None  # (H, W) float32: a transparent film's (0 where the world shows), else None
 
     def error_estimate(self) -> float:
         """The estimated relative RMS error of `image`: the half-buffers are independent estimates, so
@@ -46,7 +48,7 @@ class _TileSums:
     a tile is added in microseconds: this bounds how many tiles a second one master takes in), and the ranges that
     arrived before one ahead of them."""
 
-    __slots__ = ("starts", "next", "samples", "rays", "sums", "waiting")
+    __slots__ = ("starts", "next", "samples", "rays", "sums", "alpha", "waiting")
 
     def __init__(self, starts: list[int], height: int, width: int, layers: int):
         self.starts = sorted(starts)
@@ -54,7 +56,8 @@ class _TileSums:
         self.samples = 0  # samples included in `sums`
         self.rays = 0  # rays traced for them
         self.sums = np.zeros((layers, height, width, 3), np.float64)
-        self.waiting: dict[int, tuple[int, list[np.ndarray]]] = {}  # s0 -> (samples, layers)
+        self.alpha: np.ndarray | None = None  # (h, w) float64, from the first tile with alpha on
+        self.waiting: dict[int, tuple[int, list[np.ndarray], np.ndarray | None]] = {}  # s0 -> (samples, layers, alpha)
 
 
 class Rasterizer:
@@ -68,6 +71,7 @@ class Rasterizer:
         self._issued: dict[int, tuple[WorkUnit, _TileSums]] = {}
         self._received: set[int] = set()
         self.nonfinite = 0  # non-finite radiance values zeroed, a tracer bug made visible in the statistics
+        self.alpha = False  # whether a tile carried alpha: the frame's film is transparent
         self.extend(units)
 
     def extend(self, units: list[WorkUnit]) -> None:
@@ -104,13 +108,19 @@ class Rasterizer:
         layers = [self._finite(tile.even), self._finite(tile.odd)]
         if self.features:
             layers += [np.zeros_like(tile.even) if v is None else self._finite(v) for v in (tile.albedo, tile.normal)]
+        alpha = None if tile.alpha is None else self._finite(tile.alpha)
+        self.alpha = self.alpha or alpha is not None
         sums = issued[1]
-        sums.waiting[unit.s0] = (unit.samples, layers)
+        sums.waiting[unit.s0] = (unit.samples, layers, alpha)
         sums.rays += int(tile.rays)
         while sums.next < len(sums.starts) and sums.starts[sums.next] in sums.waiting:
-            samples, ready = sums.waiting.pop(sums.starts[sums.next])
+            samples, ready, ready_alpha = sums.waiting.pop(sums.starts[sums.next])
             for layer, values in zip(sums.sums, ready):
                 layer += values
+            if ready_alpha is not None:
+                if sums.alpha is None:
+                    sums.alpha = np.zeros(ready_alpha.shape, np.float64)
+                sums.alpha += ready_alpha
             sums.samples += samples
             sums.next += 1
         return True
@@ -150,11 +160,23 @@ class Rasterizer:
         layers = self._mean(self._tiles[(unit.x0, unit.y0, unit.x1, unit.y1)])
         return layers[0], *(layers[1:] if self.features else (None, None))
 
+    def tile_alpha(self, unit: WorkUnit) -> np.ndarray | None:
+        """The mean alpha so far of `unit`'s tile rectangle, float32 (h, w); None unless the frame has alpha."""
+        if not self.alpha:
+            return None
+        sums = self._tiles[(unit.x0, unit.y0, unit.x1, unit.y1)]
+        total = np.zeros(sums.sums.shape[1:3]) if sums.alpha is None else sums.alpha.copy()
+        count = sums.samples
+        for samples, _, alpha in sums.waiting.values():
+            total += samples if alpha is None else alpha
+            count += samples
+        return (total / max(count, 1)).astype(np.float32)
+
     @staticmethod
     def _mean(sums: _TileSums) -> list[np.ndarray]:
         total = sums.sums.copy()
         count = sums.samples
-        for samples, layers in sums.waiting.values():
+        for samples, layers, _ in sums.waiting.values():
             for layer, values in zip(total, layers):
                 layer += values
             count += samples
@@ -174,10 +196,18 @@ class Rasterizer:
         image = ((acc[0] + acc[1]) / count).astype(np.float32)
         even = (acc[0] / ((count + 1) // 2)).astype(np.float32)
         odd = np.where(n_odd > 0, acc[1] / np.maximum(n_odd, 1), 0.0).astype(np.float32)
+        alpha = self._alpha(count[..., 0]) if self.alpha else None
         if not self.features:
-            return FrameImage(image, even, odd)
+            return FrameImage(image, even, odd, alpha=alpha)
         albedo, normal = (acc[2:] / count).astype(np.float32)
-        return FrameImage(image, even, odd, albedo, normal)
+        return FrameImage(image, even, odd, albedo, normal, alpha)
+
+    def _alpha(self, count: np.ndarray) -> np.ndarray:
+        # A tile without alpha in a frame with it is opaque; a pixel no unit covers is transparent black.
+        acc = np.zeros((self.height, self.width), np.float64)
+        for (x0, y0, x1, y1), sums in self._tiles.items():
+            acc[y0:y1, x0:x1] = sums.samples if sums.alpha is None else sums.alpha
+        return (acc / count).astype(np.float32)
 
     def _finite(self, values: np.ndarray) -> np.ndarray:
         # One float64 sum is finite exactly when every float32 value is (it cannot overflow), and costs less than

@@ -35,6 +35,7 @@ class RenderResult:
     reused: list[str] = field(default_factory=list)  # array groups already in place from an earlier frame
     bvh_built: list[str] = field(default_factory=list)  # actors that built their BVH anew (the others kept theirs)
     adaptive: AdaptiveResult | None = None  # how an adaptive render spent its samples (None: a uniform frame)
+    alpha: np.ndarray | None = None  # (H, W) float32, a transparent film's alpha (the image is premultiplied by it)
 
     @property
     def paths(self) -> int:
@@ -63,7 +64,7 @@ def frame_result(master: Master, frame_image: FrameImage, settings: RenderSettin
     return RenderResult(frame_image.image, frame_image.even, frame_image.odd, settings, actors,
                         time.perf_counter() - started, master.trace_seconds, dict(master.stats), master.duplicates,
                         master.reissued, list(master.lost), master.rasterizer.nonfinite, frame_image.albedo,
-                        frame_image.normal, **engine_stats)
+                        frame_image.normal, alpha=frame_image.alpha, **engine_stats)
 
 
 def phase_totals(stats: dict[str, dict]) -> dict[str, float]:

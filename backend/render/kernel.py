@@ -14,6 +14,19 @@ goes on along its line, its length (`depth`, which max_depth and roulette count)
 the last real bounce, measured from where that bounce was) unchanged, as a shadow ray crossing the sheet sees it.
 So the light through a window is found both by light samples and by the paths that hit the light, with one MIS
 weight between them. Each crossing still takes its own random dimensions.
+
+Light paths by type, as Cycles counts them (options `limits` on): each bounce is diffuse, glossy or transmission
+by the lobe its BSDF sample chose (`surface.bounce_kind1`), and a sheet's crossing or a cut-out's masked part passed
+is transparent. A path whose diffuse, glossy or transmission bounces exceed their limit ends at its next surface
+as one whose depth ran out does: that surface's emission counts, sheets are still crossed. One whose transparent
+passes exceed theirs ends at its next surface even if that is a sheet or a masked part (which then adds nothing),
+and its shadow rays pass no more of them than it has left. Cycles' limits are these counts' (its kernel compares
+with the limit + 1), so max_depth = total bounces + 2 and a limit of 0 still lets one bounce of its kind find
+emitters. Clamping (options `clamping`) scales down each contribution whose channels' mean exceeds Cycles' clamp:
+the direct one for what the first surface gathers (emitters seen by the camera, its light samples and the emitters
+its BSDF sample finds), the indirect one for all later contributions. With a transparent film (options
+`transparent`), camera rays that reach the world through nothing but masked parts of cut-outs leave it out and
+count as transparent in the unit's alpha sums; light samples and later bounces still see it.
 """
 from __future__ import annotations
 
@@ -36,6 +49,12 @@ DIMS_CAMERA = 4
 DIMS_PER_BOUNCE = 8
 LIGHT_CHOICE, LIGHT_POINT, LOBE, DIRECTION, ROULETTE = 0, 1, 3, 4, 6
 MIS, BSDF_ONLY, LIGHT_ONLY = 0, 1, 2  # how emitters are found (see PathTracer)
+NO_LIMIT = 1 << 40  # a bounce limit that is none
+# A path's bounce counts by kind: surface.DIFFUSE_BOUNCE, GLOSSY_BOUNCE and TRANSMISSION_BOUNCE, then these.
+TRANSPARENT_BOUNCE, ENDED = 3, 4  # transparent passes; 1 once a kind ran out (the path's next surface is its last)
+# Indices in options: whether bounces are limited by kind, the four limits from LIMITS on, clamping, and a
+# transparent film.
+LIMITS_ON, LIMITS, CLAMPING, TRANSPARENT = 11, 12, 16, 17
 
 
 @leaf(inline=False)
@@ -76,17 +95,39 @@ def cut_away1(material_ids, textures, prim, bu, bv):
     return shading.opacity1(textures, m, s, t, 0.0) < threshold
 
 
+@leaf(inline=False)  # off the path of renders without clamps: four inlined copies would grow the loop
+def clamp1(r, g, b, limit):
+    """Cycles' sample clamp: a contribution whose channels' mean magnitude exceeds `limit` is scaled down, colour
+    kept, to that mean (Cycles compares the channels' sum with 3 × its setting). 0: no clamp."""
+    total = abs(r) + abs(g) + abs(b)
+    if limit > 0.0 and total > 3.0 * limit:
+        scale = 3.0 * limit / total
+        return r * scale, g * scale, b * scale
+    return r, g, b
+
+
+@leaf
+def transparent_left1(options, counts):
+    """The transparent passes a path has left before its next surface is its last: NO_LIMIT without limits."""
+    if options[LIMITS_ON] == 0:
+        return NO_LIMIT
+    return options[LIMITS + TRANSPARENT_BOUNCE] + 1 - counts[TRANSPARENT_BOUNCE]
+
+
 @leaf(inline=False)
-def first_hit1(scene, scratch, material_ids, textures, epsilon, ox, oy, oz, dx, dy, dz, t_max):
-    """The nearest hit along the ray that no cut-out masks away: (t, prim, bu, bv, intersection rays cast). Only
-    scenes with cut-outs call it: the others call Embree directly (and `occluded` for shadows)."""
+def first_hit1(scene, scratch, material_ids, textures, epsilon, ox, oy, oz, dx, dy, dz, t_max, passes):
+    """The nearest hit along the ray that no cut-out masks away, passing at most `passes` masked parts: (t, prim,
+    bu, bv, intersection rays cast, whether the hit is a masked part the ray could not pass). Only scenes with
+    cut-outs call it: the others call Embree directly (and `occluded` for shadows)."""
     t_min = 0.0
     cast = 0
     while True:
         t, prim, bu, bv = intersect(scene, scratch, ox, oy, oz, dx, dy, dz, t_min, t_max)
         cast += 1
         if prim < 0 or not cut_away1(material_ids, textures, prim, bu, bv):
-            return t, prim, bu, bv, cast
+            return t, prim, bu, bv, cast, False
+        if cast > passes:
+            return t, prim, bu, bv, cast, True
         t_min = t + epsilon
 
 
@@ -112,10 +153,11 @@ def facing_normal1(face_normals, vertex_normals, smooth, prim, bu, bv, dx, dy, d
 
 @leaf(inline=False)
 def shadow_transmittance1(scene, scratch, face_normals, vertex_normals, smooth, material_ids, materials, textures,
-                          any_cutout, epsilon, ox, oy, oz, dx, dy, dz, t_max):
+                          any_cutout, epsilon, ox, oy, oz, dx, dy, dz, t_max, passes):
     """What of a light sample's radiance reaches o along d: (r, g, b, intersection rays cast). Cut-away parts of
     cut-outs let it all through, the sheets of thin glass each their transmittance (at the cosine the path would
-    see, with the shading normal the kernel's surface uses; a normal map is not read), anything else nothing."""
+    see, with the shading normal the kernel's surface uses; a normal map is not read), anything else nothing; more
+    than `passes` of them (the path's transparent bounces left) block it."""
     tr, tg, tb = 1.0, 1.0, 1.0
     t_min = 0.0
     cast = 0
@@ -124,6 +166,8 @@ def shadow_transmittance1(scene, scratch, face_normals, vertex_normals, smooth, 
         cast += 1
         if prim < 0:
             return tr, tg, tb, cast
+        if cast > passes:
+            return 0.0, 0.0, 0.0, cast
         t_min = t + epsilon
         if any_cutout and cut_away1(material_ids, textures, prim, bu, bv):
             continue
@@ -146,16 +190,20 @@ def shadow_transmittance1(scene, scratch, face_normals, vertex_normals, smooth, 
 def trace_unit(scene, scratch, corners, face_normals, vertex_normals, smooth, material_ids, materials,
                textures, lights, light_count, light_cdf, area_count, infinite_count, mesh_pmf, environment,
                mesh_slot_of, mesh_corners, mesh_table, mesh_cdf,
-               camera, options, epsilon, x0, y0, x1, y1, s0, s1, even, odd, albedo_sums, normal_sums):
+               camera, options, clamps, epsilon, x0, y0, x1, y1, s0, s1, even, odd, albedo_sums, normal_sums,
+               alpha_sums):
     """Traces the unit's paths into the per-pixel sums `even` and `odd` (of even and odd sample indices) and, when
-    options asks for features, the first hit's albedo and normal into their sums. `textures`: the scene's
-    `KernelTextures`. `options`: width, seed, frame, sampler, max_depth, strategy, features, any_specular,
-    samples_lights, any_cutout, any_sheet. Returns (intersection rays, shadow rays, paths whose radiance was not
-    finite and was dropped)."""
+    options asks for features, the first hit's albedo and normal into their sums, and with a transparent film each
+    sample's alpha into `alpha_sums`. `textures`: the scene's `KernelTextures`. `options`: width, seed, frame,
+    sampler, max_depth, strategy, features, any_specular, samples_lights, any_cutout, any_sheet, limits, the diffuse,
+    glossy, transmission and transparent bounce limits, clamping, transparent. `clamps`: the direct and indirect
+    clamp. Returns (intersection rays, shadow rays, paths whose radiance was not finite and was dropped)."""
     width, seed, frame, sampler, max_depth, strategy = options[0], options[1], options[2], options[3], options[4], \
         options[5]
     features, any_specular, samples_lights, any_cutout, any_sheet = (
         options[6] != 0, options[7] != 0, options[8] != 0, options[9] != 0, options[10] != 0)
+    # The options of light paths and the film are read where they are used, not held in locals: the path loop of a
+    # render without them keeps its registers for itself.
     head = rng.frame_head(np.uint64(seed), np.uint64(frame))
     lens = camera[LENS_RADIUS] > 0.0
     # A texture footprint is a quarter of the angle a pixel subtends: the pixel's samples already average over the
@@ -165,10 +213,13 @@ def trace_unit(scene, scratch, corners, face_normals, vertex_normals, smooth, ma
     rays = 0
     shadow_rays = 0
     nonfinite = 0
+    # A path's bounces by kind, in memory rather than in locals: the path loop of a render without limits keeps
+    # its registers.
+    counts = np.zeros(5, np.int64)
     for y in range(y0, y1):
         for x in range(x0, x1):
             key0 = rng.pixel_hash(head, y * width + x)
-            sums = np.zeros(6)  # even r, g, b, odd r, g, b
+            sums = np.zeros(7)  # even r, g, b, odd r, g, b, and the samples that saw the world through the film
             feature = np.zeros(6)  # albedo r, g, b, normal x, y, z
             for s in range(s0, s1):
                 key1 = rng.sample_word(s)
@@ -186,33 +237,50 @@ def trace_unit(scene, scratch, corners, face_normals, vertex_normals, smooth, ma
                 depth = 0
                 vertex = 0  # depth, and the sheets crossed
                 travelled = 0.0
+                if options[LIMITS_ON]:
+                    counts[:] = 0
                 # Where the last real bounce was, and how far the ray has come from there across sheets: what
                 # the density of a light sample from there, for MIS, is measured from.
                 bx, by, bz, carried = ox, oy, oz, 0.0
                 while True:
+                    spent = False  # a masked part of a cut-out that the path had no transparent bounce left for
                     if any_cutout:
-                        t, prim, bu, bv, cast = first_hit1(scene, scratch, material_ids, textures, epsilon, ox, oy, oz,
-                                                           dx, dy, dz, t_max)
+                        passes = transparent_left1(options, counts)
+                        t, prim, bu, bv, cast, spent = first_hit1(scene, scratch, material_ids, textures, epsilon,
+                                                                  ox, oy, oz, dx, dy, dz, t_max, passes)
                         rays += cast
+                        if options[LIMITS_ON]:
+                            counts[TRANSPARENT_BOUNCE] += cast - 1
                     else:
                         t, prim, bu, bv = intersect(scene, scratch, ox, oy, oz, dx, dy, dz, 0.0, t_max)
                         rays += 1
                     # ---- emission: lights this segment reaches ----
+                    # (Clamped as direct light where Cycles' is: what the camera ray and the first surface's BSDF
+                    # sample find.)
                     for j in range(area_count):
                         t_light = light_set.intersect1(lights, j, ox, oy, oz, dx, dy, dz)
                         if t_light < t:
                             er, eg, eb = light_set.emitted1(lights, j, ox, oy, oz)
                             w = emission_weight(strategy, bsdf_pdf, lights[j, PMF] * light_set.pdf_hit1(
                                 lights, j, bx, by, bz, dx, dy, dz, carried + t_light))
-                            lr, lg, lb = lr + br * er * w, lg + bg * eg * w, lb + bb * eb * w
+                            cr, cg, cb = br * er * w, bg * eg * w, bb * eb * w
+                            if options[CLAMPING]:
+                                cr, cg, cb = clamp1(cr, cg, cb, clamps[0] if depth <= 1 else clamps[1])
+                            lr, lg, lb = lr + cr, lg + cg, lb + cb
                     if prim < 0:
-                        for j in range(area_count, area_count + infinite_count):
-                            if light_set.seen1(lights, j, dx, dy, dz):
-                                w = emission_weight(strategy, bsdf_pdf, lights[j, PMF] * light_set.pdf_direction1(
-                                    lights, j, environment, dx, dy, dz))
-                                er, eg, eb = light_set.radiance_at_infinity1(lights, j, environment, dx, dy, dz)
-                                lr, lg, lb = lr + br * er * w, lg + bg * eg * w, lb + bb * eb * w
-                    elif mesh_slot_of[prim] >= 0:
+                        if options[TRANSPARENT] != 0 and vertex == 0:
+                            sums[6] += 1.0
+                        else:
+                            for j in range(area_count, area_count + infinite_count):
+                                if light_set.seen1(lights, j, dx, dy, dz):
+                                    w = emission_weight(strategy, bsdf_pdf, lights[j, PMF] * light_set.pdf_direction1(
+                                        lights, j, environment, dx, dy, dz))
+                                    er, eg, eb = light_set.radiance_at_infinity1(lights, j, environment, dx, dy, dz)
+                                    cr, cg, cb = br * er * w, bg * eg * w, bb * eb * w
+                                    if options[CLAMPING]:
+                                        cr, cg, cb = clamp1(cr, cg, cb, clamps[0] if depth <= 1 else clamps[1])
+                                    lr, lg, lb = lr + cr, lg + cg, lb + cb
+                    elif mesh_slot_of[prim] >= 0 and not spent:
                         er, eg, eb = emissive_mesh.emitted1(mesh_table, mesh_slot_of, prim, dx, dy, dz)
                         if masks[material_ids[prim]] & (1 << shading.EMISSION) and max(er, max(eg, eb)) > 0.0:
                             s_, t_ = shading.hit_st1(texcoords, prim, bu, bv)
@@ -220,7 +288,10 @@ def trace_unit(scene, scratch, corners, face_normals, vertex_normals, smooth, ma
                             er, eg, eb = shading.emission1(textures, material_ids[prim], s_, t_, footprint)
                         w = emission_weight(strategy, bsdf_pdf, mesh_pmf * emissive_mesh.pdf_hit1(
                             mesh_table, mesh_slot_of, prim, dx, dy, dz, carried + t))
-                        lr, lg, lb = lr + br * er * w, lg + bg * eg * w, lb + bb * eb * w
+                        cr, cg, cb = br * er * w, bg * eg * w, bb * eb * w
+                        if options[CLAMPING]:
+                            cr, cg, cb = clamp1(cr, cg, cb, clamps[0] if depth <= 1 else clamps[1])
+                        lr, lg, lb = lr + cr, lg + cg, lb + cb
                     if vertex == 0:
                         ar, ag, ab = lr, lg, lb  # camera rays: all gathered so far is emission seen at full weight
                     travelled += t
@@ -228,6 +299,10 @@ def trace_unit(scene, scratch, corners, face_normals, vertex_normals, smooth, ma
                     # A sheet at the last depth still lets the path through, as it does the shadow rays of the
                     # vertex before it.
                     sheet = any_sheet and prim >= 0 and materials[material_ids[prim], surface.THIN] > 0.0
+                    if options[LIMITS_ON]:
+                        last = last or counts[ENDED] != 0
+                        if spent or counts[TRANSPARENT_BOUNCE] > options[LIMITS + TRANSPARENT_BOUNCE]:
+                            last, sheet = True, False
                     if (last and depth > 0 and not sheet) or prim < 0 or vertex >= MAX_VERTICES:
                         break
 
@@ -310,7 +385,7 @@ def trace_unit(scene, scratch, corners, face_normals, vertex_normals, smooth, ma
                                         vr, vg, vb, cast = shadow_transmittance1(
                                             scene, scratch, face_normals, vertex_normals, smooth, material_ids,
                                             materials, textures, any_cutout, epsilon, sox, soy, soz, wx, wy, wz,
-                                            shadow_max)
+                                            shadow_max, transparent_left1(options, counts))
                                         shadow_rays += cast
                                 if max(vr, max(vg, vb)) > 0.0:
                                     weight = 1.0
@@ -318,9 +393,14 @@ def trace_unit(scene, scratch, corners, face_normals, vertex_normals, smooth, ma
                                         weight = power_heuristic(light_pdf, surface.scatter_pdf1(
                                             mt, mi, eta, wox, woy, woz, wix, wiy, wiz))
                                     scale = weight / light_pdf
-                                    lr += br * fr * rr * vr * scale
-                                    lg += bg * fg * rg * vg * scale
-                                    lb += bb * fb * rb * vb * scale
+                                    cr = br * fr * rr * vr * scale
+                                    cg = bg * fg * rg * vg * scale
+                                    cb = bb * fb * rb * vb * scale
+                                    if options[CLAMPING]:
+                                        cr, cg, cb = clamp1(cr, cg, cb, clamps[0] if depth == 0 else clamps[1])
+                                    lr += cr
+                                    lg += cg
+                                    lb += cb
 
                     # ---- BSDF sampling ----
                     u_lobe = draw1(sampler, key0, key1, dim + LOBE) if any_specular else 1.0
@@ -336,6 +416,8 @@ def trace_unit(scene, scratch, corners, face_normals, vertex_normals, smooth, ma
                         carried += t
                         t_max = t_max - t
                         vertex += 1
+                        if options[LIMITS_ON]:
+                            counts[TRANSPARENT_BOUNCE] += 1
                         continue
                     if last:
                         break
@@ -359,6 +441,11 @@ def trace_unit(scene, scratch, corners, face_normals, vertex_normals, smooth, ma
                         qx, qy, qz = px - gx * epsilon, py - gy * epsilon, pz - gz * epsilon
                     depth += 1
                     vertex += 1
+                    if options[LIMITS_ON]:
+                        kind = surface.bounce_kind1(mt, mi, u_lobe, wiz)
+                        counts[kind] += 1
+                        if counts[kind] > options[LIMITS + kind]:
+                            counts[ENDED] = 1
 
                     # ---- Russian roulette ----
                     if depth >= RR_DEPTH:
@@ -394,4 +481,6 @@ def trace_unit(scene, scratch, corners, face_normals, vertex_normals, smooth, ma
                 if features:
                     albedo_sums[i, j, c] = feature[c]
                     normal_sums[i, j, c] = feature[3 + c]
+            if options[TRANSPARENT]:
+                alpha_sums[i, j] = (s1 - s0) - sums[6]
     return rays, shadow_rays, nonfinite

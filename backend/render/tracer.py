@@ -17,7 +17,7 @@ from .camera import CameraRays
 from .embree import EmbreeScene, ray_scratch
 from .jit import compile_lock
 from .lights.light_set import LightSet
-from .work import RenderSettings, TileResult, WorkUnit
+from .work import MAX_DEPTH, RenderSettings, TileResult, WorkUnit
 
 # Surfaces smoother than this reflect point lights into caustics that no light sample can reach.
 CAUSTIC_ROUGHNESS = 0.1
@@ -86,9 +86,16 @@ class PathTracer:
         any_cutout = bool(((self.textures.cutout[used] > 0) & opacity_textured).any())
         transmits = (self.materials[used, surface.GLASS] > 0) | opacity_textured
         any_sheet = bool(((self.materials[used, surface.THIN] > 0) & transmits).any())
+        bounce_limits = [kernel.NO_LIMIT if n < 0 else n for n in (
+            settings.diffuse_bounces, settings.glossy_bounces, settings.transmission_bounces,
+            settings.transparent_bounces)]
         self.options = np.array([settings.width, settings.seed, 0, SAMPLERS[settings.sampler], settings.max_depth,
                                  STRATEGIES[strategy], settings.features, any_specular,
-                                 bool(self.lights) and strategy != "bsdf", any_cutout, any_sheet], np.int64)
+                                 bool(self.lights) and strategy != "bsdf", any_cutout, any_sheet,
+                                 _limits_bind(settings, any_cutout or any_sheet), *bounce_limits,
+                                 settings.clamp_direct > 0 or settings.clamp_indirect > 0, settings.film_transparent],
+                                np.int64)
+        self.clamps = frozen(np.array([settings.clamp_direct, settings.clamp_indirect]), np.float64)
         self.scratch = ray_scratch()
         self.kernel_inputs = self._kernel_inputs()
         self.nonfinite_paths = 0
@@ -155,21 +162,33 @@ class PathTracer:
         start = time.perf_counter()
         h, w = unit.height, unit.width
         even, odd = np.zeros((h, w, 3), np.float32), np.zeros((h, w, 3), np.float32)
-        features = self.settings.features
+        features, transparent = self.settings.features, self.settings.film_transparent
         albedo = np.zeros((h, w, 3), np.float32) if features else np.zeros((1, 1, 3), np.float32)
         normal = np.zeros((h, w, 3), np.float32) if features else np.zeros((1, 1, 3), np.float32)
+        alpha = np.zeros((h, w), np.float32) if transparent else np.zeros((1, 1), np.float32)
         self.options[2] = unit.frame
         rays, shadow_rays, nonfinite = kernel.trace_unit(
-            *self.kernel_inputs, self.options, self.epsilon, int(unit.x0), int(unit.y0), int(unit.x1), int(unit.y1),
-            int(unit.s0), int(unit.s1), even, odd, albedo, normal)
+            *self.kernel_inputs, self.options, self.clamps, self.epsilon, int(unit.x0), int(unit.y0), int(unit.x1),
+            int(unit.y1), int(unit.s0), int(unit.s1), even, odd, albedo, normal, alpha)
         self.nonfinite_paths += nonfinite
         self.ray_counts["intersect"] += rays
         self.ray_counts["occluded"] += shadow_rays
         tile = TileResult(unit=unit, even=even, odd=odd, rays=rays + shadow_rays)
         if features:
             tile.albedo, tile.normal = albedo, normal
+        if transparent:
+            tile.alpha = alpha
         tile.seconds = time.perf_counter() - start
         return tile
+
+
+def _limits_bind(settings: RenderSettings, transparent_surfaces: bool) -> bool:
+    """Whether a bounce limit by type can end a path before max_depth does: a diffuse, glossy or transmission
+    limit below the total (in Cycles' terms), or a transparent one in a scene with sheets or cut-outs. Only then
+    does the kernel count bounces by type."""
+    total = settings.max_depth - 2 if settings.max_depth >= 0 else MAX_DEPTH
+    by_type = (settings.diffuse_bounces, settings.glossy_bounces, settings.transmission_bounces)
+    return any(0 <= n < total for n in by_type) or (transparent_surfaces and settings.transparent_bounces >= 0)
 
 
 def frozen(array: np.ndarray, dtype) -> np.ndarray:

@@ -1,6 +1,7 @@
 """Work units and their results: what a RAY message names and what a TILE message carries."""
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -13,6 +14,7 @@ SAMPLERS = ("sobol", "independent")
 # Bounds of what a frame may ask for, so that no message makes an actor allocate without limit: an image side of
 # 65536 pixels, 2^31 samples a pixel (a sample index fits the 32 bits the samplers take), and 2^20 bounces.
 MAX_SIZE, MAX_SPP, MAX_DEPTH = 1 << 16, 1 << 31, 1 << 20
+BOUNCE_KINDS = ("diffuse", "glossy", "transmission", "transparent")  # RenderSettings' limits, as Cycles names them
 
 
 @dataclass(frozen=True)
@@ -26,17 +28,36 @@ class RenderSettings:
     # Whether tiles carry the first hit's denoising features (albedo, normal), which Blender's Denoising Data passes
     # and `troupe render --passes` ask for; without them a TILE is half the bytes and a unit traces a little faster.
     features: bool = False
+    # Cycles' Light Paths › Max Bounces by type (-1: no limit of its own, only max_depth's): a path ends at its next
+    # surface once it has made more bounces of a kind than its limit (see kernel.py).
+    diffuse_bounces: int = -1
+    glossy_bounces: int = -1
+    transmission_bounces: int = -1
+    transparent_bounces: int = -1  # sheets crossed and cut-outs' masked parts passed
+    # Cycles' Light Paths › Clamping (0: off): the most each direct and indirect contribution's channels may
+    # average (Cycles compares their sum with 3 × the setting); a brighter one is scaled down, its colour kept.
+    clamp_direct: float = 0.0
+    clamp_indirect: float = 0.0
+    # Cycles' Film › Transparent: camera rays that reach the world give alpha 0; the tiles carry alpha sums.
+    film_transparent: bool = False
 
     def __post_init__(self):
         for name, low, high in (("width", 1, MAX_SIZE), ("height", 1, MAX_SIZE), ("spp", 1, MAX_SPP),
-                                ("max_depth", -1, MAX_DEPTH), ("seed", 0, 2 ** 64 - 1)):
+                                ("max_depth", -1, MAX_DEPTH), ("seed", 0, 2 ** 64 - 1),
+                                *((f"{kind}_bounces", -1, MAX_DEPTH) for kind in BOUNCE_KINDS)):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or not low <= value <= high:
                 raise ValueError(f"{name} must be an integer from {low} to {high}, not {value!r}")
         if self.sampler not in SAMPLERS:
             raise ValueError(f"unknown sampler {self.sampler!r}; choose one of {', '.join(SAMPLERS)}")
-        if not isinstance(self.features, bool):
-            raise ValueError(f"features must be True or False, not {self.features!r}")
+        for name in ("features", "film_transparent"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"{name} must be True or False, not {getattr(self, name)!r}")
+        for name in ("clamp_direct", "clamp_indirect"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float, np.number)) or \
+                    not 0.0 <= value < math.inf:
+                raise ValueError(f"{name} must be a finite number ≥ 0, not {value!r}")
 
 
 @dataclass(frozen=True)
@@ -79,8 +100,8 @@ class TileResult:
 
     `even + odd` is the sum over all the unit's samples; the two halves are independent estimates of the same
     pixel, so their difference measures the noise without keeping second moments. `albedo` and `normal` are the
-    sums over all samples of the first hit's denoising features (see PathTracer.trace); None unless the frame's
-    settings ask for them.
+    sums over all samples of the first hit's denoising features (see PathTracer.trace), `alpha` the sum of the
+    samples' alpha (0 where the camera ray saw the world, else 1); each None unless the frame's settings ask for it.
     """
 
     unit: WorkUnit
@@ -90,6 +111,7 @@ class TileResult:
     rays: int = 0  # rays cast (primary, bounce and shadow), for statistics
     albedo: np.ndarray | None = None  # (h, w, 3) float32, sum over samples of the first hit's albedo
     normal: np.ndarray | None = None  # (h, w, 3) float32, sum over samples of the first hit's shading normal
+    alpha: np.ndarray | None = None  # (h, w) float32, sum over samples of their alpha (a transparent film's)
 
     @property
     def sums(self) -> np.ndarray:

@@ -203,6 +203,23 @@ def scatter_sample1(table, m, eta, wox, woy, woz, u_lobe, u1, u2):
     return wix, wiy, wiz, fr, fg, fb, scatter_pdf1(table, m, eta, wox, woy, woz, wix, wiy, wiz), False
 
 
+# What kind of bounce a sample of `scatter_sample1` is, as Cycles counts its bounces by type.
+DIFFUSE_BOUNCE, GLOSSY_BOUNCE, TRANSMISSION_BOUNCE = 0, 1, 2
+
+
+@leaf
+def bounce_kind1(table, m, u_lobe, wiz):
+    """The kind of the lobe that `scatter_sample1` chose with `u_lobe` for a sample whose direction is `wiz`:
+    a reflection off the glass or a sheet, or the specular lobe, is glossy; a refraction is transmission; the
+    Lambertian lobe is diffuse. (A sheet's crossing is no bounce: the kernel counts it as transparent.)"""
+    w = table[m, GLASS]
+    if w > 0.0:
+        if u_lobe < w:
+            return GLOSSY_BOUNCE if wiz > 0.0 else TRANSMISSION_BOUNCE
+        u_lobe = min((u_lobe - w) / (1.0 - w), 1.0 - 2.0 ** -53)
+    return GLOSSY_BOUNCE if u_lobe < table[m, P_SPECULAR] else DIFFUSE_BOUNCE
+
+
 class SurfaceLobes:
     """The materials of N surface points, for the array forms: a material table and each point's row in it."""
 
