@@ -508,6 +508,8 @@ def worst_region_against_cycles(scene, tmp_path, samples=512) -> float:
     scene.render.threads = 2
     cycles = render_still(scene, tmp_path / "cycles.exr")
     troupe_settings(scene, samples=samples, bounces=16, seed=1)
+    for bounces in ("transmission_bounces", "glossy_bounces", "diffuse_bounces", "transparent_max_bounces"):
+        setattr(scene.troupe, bounces, 16)  # the same light paths by type as Cycles' above
     troupe = render_still(scene, tmp_path / "troupe.exr")
     regions = [(slice(r * 12, (r + 1) * 12), slice(c * 16, (c + 1) * 16)) for r in range(4) for c in range(4)]
     return max(float(np.max(np.abs(troupe[region].mean(axis=(0, 1)) / cycles[region].mean(axis=(0, 1)) - 1)))
