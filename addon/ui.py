@@ -31,6 +31,13 @@ _NOT_BORROWED_PREFIXES = (
 _OTHER_ENGINES = {"BLENDER_EEVEE", "BLENDER_EEVEE_NEXT", "BLENDER_RENDER", "CYCLES"}
 
 
+def split(layout):
+    """`layout` with labels beside their fields and no animation dots, as Cycles' panels draw."""
+    layout.use_property_split = True
+    layout.use_property_decorate = False
+    return layout
+
+
 class TroupeButtonsPanel:
     bl_space_type = "PROPERTIES"
     bl_region_type = "WINDOW"
@@ -54,9 +61,7 @@ class TROUPE_PT_sampling_viewport(TroupeButtonsPanel, bpy.types.Panel):
     bl_parent_id = "TROUPE_PT_sampling"
 
     def draw(self, context):
-        layout = self.layout
-        layout.use_property_split = True
-        layout.use_property_decorate = False
+        layout = split(self.layout)
         layout.prop(context.scene.troupe, "preview_samples", text="Samples")
 
 
@@ -65,9 +70,7 @@ class TROUPE_PT_sampling_render(TroupeButtonsPanel, bpy.types.Panel):
     bl_parent_id = "TROUPE_PT_sampling"
 
     def draw(self, context):
-        layout = self.layout
-        layout.use_property_split = True
-        layout.use_property_decorate = False
+        layout = split(self.layout)
         settings = context.scene.troupe
         row = layout.column(align=True, heading="Noise Threshold").row(align=True)
         row.prop(settings, "use_adaptive_sampling", text="")
@@ -92,9 +95,7 @@ class TROUPE_PT_sampling_render_denoise(TroupeButtonsPanel, bpy.types.Panel):
         self.layout.prop(context.scene.troupe, "use_denoising", text="")
 
     def draw(self, context):
-        layout = self.layout
-        layout.use_property_split = True
-        layout.use_property_decorate = False
+        layout = split(self.layout)
         layout.active = context.scene.troupe.use_denoising
         # Troupe has one denoiser and one set of inputs, where Cycles offers a choice of each.
         column = layout.column(align=True)
@@ -108,9 +109,7 @@ class TROUPE_PT_sampling_advanced(TroupeButtonsPanel, bpy.types.Panel):
     bl_options = {"DEFAULT_CLOSED"}
 
     def draw(self, context):
-        layout = self.layout
-        layout.use_property_split = True
-        layout.use_property_decorate = False
+        layout = split(self.layout)
         settings = context.scene.troupe
         layout.prop(settings, "sampler")
         row = layout.row(align=True)
@@ -130,9 +129,7 @@ class TROUPE_PT_light_paths_max_bounces(TroupeButtonsPanel, bpy.types.Panel):
     bl_parent_id = "TROUPE_PT_light_paths"
 
     def draw(self, context):
-        layout = self.layout
-        layout.use_property_split = True
-        layout.use_property_decorate = False
+        layout = split(self.layout)
         settings = context.scene.troupe
         layout.prop(settings, "max_bounces", text="Total")
         column = layout.column(align=True)
@@ -146,9 +143,7 @@ class TROUPE_PT_light_paths_clamping(TroupeButtonsPanel, bpy.types.Panel):
     bl_parent_id = "TROUPE_PT_light_paths"
 
     def draw(self, context):
-        layout = self.layout
-        layout.use_property_split = True
-        layout.use_property_decorate = False
+        layout = split(self.layout)
         column = layout.column(align=True)
         column.prop(context.scene.troupe, "sample_clamp_direct")
         column.prop(context.scene.troupe, "sample_clamp_indirect")
@@ -159,9 +154,7 @@ class TROUPE_PT_film(TroupeButtonsPanel, bpy.types.Panel):
     bl_options = {"DEFAULT_CLOSED"}
 
     def draw(self, context):
-        layout = self.layout
-        layout.use_property_split = True
-        layout.use_property_decorate = False
+        layout = split(self.layout)
         # Blender's own setting, which Cycles reads too: the world seen by the camera is alpha 0.
         layout.prop(context.scene.render, "film_transparent", text="Transparent")
 
@@ -171,9 +164,7 @@ class TROUPE_PT_performance(TroupeButtonsPanel, bpy.types.Panel):
     bl_options = {"DEFAULT_CLOSED"}
 
     def draw(self, context):
-        layout = self.layout
-        layout.use_property_split = True
-        layout.use_property_decorate = False
+        layout = split(self.layout)
         settings = context.scene.troupe
         layout.prop(settings, "backend")
         if settings.backend == "REMOTE":
@@ -190,9 +181,7 @@ class TROUPE_PT_passes(TroupeButtonsPanel, bpy.types.Panel):
     bl_context = "view_layer"
 
     def draw(self, context):
-        layout = self.layout
-        layout.use_property_split = True
-        layout.use_property_decorate = False
+        layout = split(self.layout)
         layout.prop(context.view_layer.troupe, "denoising_store_passes")
 
 
