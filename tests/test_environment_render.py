@@ -96,6 +96,37 @@ def test_a_rotated_dome_turns_its_map_with_it(tmp_path):
     assert render(load(stage), spp=1, max_depth=1)[16, 16].min() == 1.0
 
 
+def test_the_sky_seen_directly_is_its_texel_beside_a_sun_a_thousand_times_brighter(tmp_path):
+    """Issue 22: a camera ray that leaves the scene reads the map at its own resolution, whatever the ray's length.
+    A sun a thousand times the sky, blurred over the map (a coarse mip level), would add about 0.27 to every sky
+    texel; the sky away from it must be the texel itself, and the sun where it is, the sun."""
+    height, width = 128, 256
+    sky = np.array([0.15, 0.21, 0.33], np.float32)
+    image = np.tile(sky, (height, width, 1))
+    image[30:36, 100:106] = 1000.0 * sky.mean()  # columns around u = 0.40: the sun is not at +Z (u = 0.5)
+    write_image(tmp_path / "sun.exr", image)
+    for direction, expected in (("+Z", sky), ("-X", sky), ("-Y", sky)):
+        stage = new_stage(tmp_path, f"{direction}.usda")
+        look(stage, direction, fov_tan=0.004)  # narrower than a texel (1.4 degrees)
+        dome(stage, "sun.exr")
+        seen = render(load(stage), width=8, height=8, spp=4, max_depth=1)
+        assert np.abs(seen - expected).max() < 1e-6, direction
+    # Control: looking at the sun's centre, the camera sees the sun, not the sky.
+    stage = new_stage(tmp_path, "sun.usda")
+    from pxr import UsdGeom
+
+    camera = UsdGeom.Camera(stage.GetPrimAtPath("/W/Cam"))
+    u, v = 103.0 / width, 33.0 / height  # the sun's centre: longitude pi (1 - 2u), colatitude pi v
+    camera.AddRotateYOp().Set(float(np.degrees(np.pi * (1.0 - 2.0 * u))) + 180.0)  # its -Z onto that longitude
+    camera.AddRotateXOp().Set(float(90.0 - np.degrees(np.pi * v)))  # then up to the sun's latitude
+    camera.CreateHorizontalApertureAttr(0.4)
+    camera.CreateVerticalApertureAttr(0.4)
+    camera.CreateFocalLengthAttr(50.0)
+    dome(stage, "sun.exr")
+    seen = render(load(stage), width=8, height=8, spp=4, max_depth=1)
+    assert np.abs(seen - 1000.0 * sky.mean()).max() < 1e-3
+
+
 def test_a_constant_map_is_the_constant_dome_and_a_white_sphere_in_it_a_white_furnace(tmp_path):
     write_image(tmp_path / "grey.exr", np.full((16, 32, 3), 0.25, np.float32))
     images = {}
