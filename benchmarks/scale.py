@@ -5,6 +5,7 @@
         [--no-steal]
         [--topology auto|ring|torus|N] [--hops 3] [--tile 32] [--samples-per-unit 16]
         [--scene-distribution master|tree] [--no-spread] [--calibration FILE] [--no-ray-validation] [--validated]
+        [--owners 1 2 4]
     .venv/bin/python benchmarks/scale.py --plot OUT.png --from A.json B.json ... [--stealing-only]
 
 1. Calibration, on this machine: the scene (by name, `troupe.scenes.catalog.scene_path`) is rendered on the local
@@ -26,7 +27,9 @@
    on a network of --latency-us and --bandwidth-gbps links; --straggler F makes one actor F times slower (the
    middle one, or one run for each place in --straggler-at, fractions of r). T is the frame time, from the first
    RAY to the complete image; S = T_1 / T_r and e = S / r, with T_1 the simulation of one actor at full speed;
-   scene set-up (distribution, loading, BVH) is reported apart.
+   scene set-up (distribution, loading, BVH) is reported apart. `--owners K ...` runs the study once for each
+   number of rasterizer owners (1: the master sums the tiles, as before issue 24), T_1 staying one actor with the
+   master; each row names its owners and the busiest owner's CPU share of T.
 """
 from __future__ import annotations
 
@@ -157,7 +160,7 @@ def print_calibration(calibration: Calibration, spp: int) -> None:
 # --- validation ---
 def simulate(calibration: Calibration, actors: int, scene, settings: RenderSettings, network: Network, **options):
     engine_options = {k: options.pop(k) for k in ("topology", "hops", "speeds", "scene_distribution", "spread",
-                                                  "recorded") if k in options}
+                                                  "recorded", "owners") if k in options}
     with SimulatedEngine(actors, calibration, network=network, **engine_options) as engine:
         return engine.render(scene, settings, **options)
 
@@ -269,46 +272,47 @@ def study(calibration: Calibration, scene, args) -> list[dict]:
                "hops": args.hops, "scene_distribution": args.scene_distribution, "spread": args.spread}
     t1 = simulate(calibration, 1, scene, settings, network, steal=False, **options).trace_seconds
     rows = []
-    for steal in ([False] if args.no_steal else [True, False]):
-        for actors in args.actors:
-            # Without a straggler, one run; with one, a run for each of its places (its cost depends on the
-            # blocks it holds and on its neighbours').
-            places = sorted({min(actors - 1, int(f * actors)) for f in args.straggler_at}) \
-                if args.straggler and actors > 1 else [None]
-            for place in places:
-                speeds = {f"actor-{place}": 1.0 / args.straggler} if place is not None else None
-                result = simulate(calibration, actors, scene, settings, network, steal=steal, speeds=speeds,
-                                  **options)
-                t = result.trace_seconds
-                rows.append({"actors": actors, "steal": steal, "seconds": t, "speedup": t1 / t,
-                             "efficiency": t1 / (actors * t), "setup_seconds": result.setup_seconds,
-                             "master_busy": result.master_busy / t, "losses": result.losses})
-                if place is not None:
-                    rows[-1]["straggler"] = f"actor-{place}"
-                print(f"  r={actors:5d} steal={'on ' if steal else 'off'} T={t:9.3f} s  "
-                      f"e={rows[-1]['efficiency']:.3f}{'' if place is None else f'  straggler actor-{place}'}  "
-                      f"(simulated in {result.wall_seconds:.1f} s; the master charged {result.master_charged:.3f} "
-                      f"s, its handlers took {result.master_real:.3f} s here)", flush=True)
+    steals = [False] if args.no_steal else [True, False]
+    for owners, steal, actors in ((o, s, a) for o in args.owners for s in steals for a in args.actors):
+        # Without a straggler, one run; with one, a run for each of its places (its cost depends on the
+        # blocks it holds and on its neighbours').
+        places = sorted({min(actors - 1, int(f * actors)) for f in args.straggler_at}) \
+            if args.straggler and actors > 1 else [None]
+        for place in places:
+            speeds = {f"actor-{place}": 1.0 / args.straggler} if place is not None else None
+            result = simulate(calibration, actors, scene, settings, network, steal=steal, speeds=speeds,
+                              owners=owners, **options)
+            t = result.trace_seconds
+            rows.append({"actors": actors, "owners": owners, "steal": steal, "seconds": t, "speedup": t1 / t,
+                         "efficiency": t1 / (actors * t), "setup_seconds": result.setup_seconds,
+                         "master_busy": result.master_busy / t, "owner_busy": result.owner_busy / t,
+                         "losses": result.losses})
+            if place is not None:
+                rows[-1]["straggler"] = f"actor-{place}"
+            print(f"  r={actors:5d} owners={owners} steal={'on ' if steal else 'off'} T={t:9.3f} s  "
+                  f"e={rows[-1]['efficiency']:.3f}{'' if place is None else f'  straggler actor-{place}'}  "
+                  f"(simulated in {result.wall_seconds:.1f} s; the master charged {result.master_charged:.3f} "
+                  f"s, its handlers took {result.master_real:.3f} s here)", flush=True)
     return rows
 
 
 def print_tables(name: str, rows: list[dict], args) -> None:
     network = f"{args.latency_us:g} µs, {args.bandwidth_gbps:g} Gb/s"
     slower = f", one actor {args.straggler:g}× slower" if args.straggler else ""
-    for steal in (True, False):
-        chosen = [r for r in rows if r["steal"] == steal]
+    for owners, steal in ((o, s) for o in args.owners for s in (True, False)):
+        chosen = [r for r in rows if r["steal"] == steal and r["owners"] == owners]
         if not chosen:
             continue
         print(f"\n{name}, {args.width}×{args.height}, {args.spp} spp, stealing {'on' if steal else 'off'}, "
               f"{network}{slower}; units {args.tile}²×{args.samples_per_unit}"
-              f"{'' if args.spread else ', not spread'}\n")
-        print("| r | T (s) | S | e | set-up (s) | master busy | " + " | ".join(LOSSES) + " |")
-        print("|---:|---:|---:|---:|---:|---:|" + "---:|" * len(LOSSES))
+              f"{'' if args.spread else ', not spread'}; {owners} rasterizer owner(s)\n")
+        print("| r | T (s) | S | e | set-up (s) | master busy | owner busy | " + " | ".join(LOSSES) + " |")
+        print("|---:|---:|---:|---:|---:|---:|---:|" + "---:|" * len(LOSSES))
         for r in chosen:
             losses = " | ".join(f"{r['losses'][k]:.3f}" for k in LOSSES)
             straggler = f" ({r['straggler']})" if "straggler" in r else ""
             print(f"| {r['actors']}{straggler} | {r['seconds']:.3f} | {r['speedup']:.2f} | {r['efficiency']:.3f} | "
-                  f"{r['setup_seconds']:.3f} | {r['master_busy']:.0%} | {losses} |")
+                  f"{r['setup_seconds']:.3f} | {r['master_busy']:.0%} | {r['owner_busy']:.0%} | {losses} |")
 
 
 # --- the plot ---
@@ -357,6 +361,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--no-steal", action="store_true", help="only without stealing")
     parser.add_argument("--topology", default="auto", help="auto, ring, torus, or an even number of ring neighbours")
     parser.add_argument("--hops", type=int, default=3)
+    parser.add_argument("--owners", type=int, nargs="+", default=[1],
+                        help="rasterizer owners, one study for each count (1: the master sums the tiles)")
     parser.add_argument("--tile", type=int, default=TILE_SIZE)
     parser.add_argument("--samples-per-unit", type=int, default=SAMPLES_PER_UNIT)
     parser.add_argument("--scene-distribution", choices=("master", "tree"), default="master")
@@ -403,7 +409,7 @@ def main(argv: list[str] | None = None) -> int:
             "validation": validation, "label": args.label,
             "network": {"latency_us": args.latency_us, "bandwidth_gbps": args.bandwidth_gbps},
             "straggler": args.straggler, "straggler_at": args.straggler_at, "topology": args.topology,
-            "hops": args.hops, "tile": args.tile,
+            "hops": args.hops, "owners": args.owners, "tile": args.tile,
             "samples_per_unit": args.samples_per_unit, "scene_distribution": args.scene_distribution,
             "spread": args.spread,
             "calibration": calibration.notes}, indent=1))

@@ -22,6 +22,9 @@ class MessageType(IntEnum):
     ERROR = 12
     STATS = 13
     COMPILING = 14  # an actor compiles the tracer before it reads its mail: wait for it
+    OWNERSHIP = 15  # the master tells a rasterizer owner the frame's units whose tiles it owns
+    TILE_DONE = 16  # an owner tells the master which units' tiles it has taken in
+    REGION = 17  # an owner hands the master its finished tiles' sums at the end of the frame
 
 
 # Larger runs first. TRANSFER outranks RAY so that stolen work lands between two ray batches; END_OF_FRAME ranks
@@ -41,6 +44,9 @@ PRIORITY: dict[MessageType, int] = {
     MessageType.STATS: 0,
     MessageType.ERROR: 0,
     MessageType.COMPILING: 0,
+    MessageType.OWNERSHIP: 0,  # before any TILE: the master hands out RAYs only once every owner has it
+    MessageType.TILE_DONE: 0,
+    MessageType.REGION: 0,
 }
 
 DEFAULT_PRIORITY = -1  # reserved: "use PRIORITY[type]"

@@ -29,7 +29,7 @@ import numpy as np
 
 from .messages import Message, MessageType
 
-PROTOCOL_VERSION = 2  # 2: COMPILING
+PROTOCOL_VERSION = 3  # 2: COMPILING; 3: rasterizer owners (OWNERSHIP, TILE_DONE, REGION; SCENE's "owners")
 MAGIC = b"\x89TRP"  # the high first byte fails fast on text and on 7-bit-clean transports
 HEADER = struct.Struct("<4sHHhQHQ")
 CHECKSUM = struct.Struct("<I")

@@ -32,7 +32,8 @@ from troupe.protocol import (
 from troupe.protocol import wire
 
 T = MessageType
-BOOKKEEPING = [T.TILE, T.TERMINATE_REQUEST, T.TERMINATE_ACK, T.FRAME_DONE, T.HELLO, T.STATS, T.ERROR, T.COMPILING]
+BOOKKEEPING = [T.TILE, T.TERMINATE_REQUEST, T.TERMINATE_ACK, T.FRAME_DONE, T.HELLO, T.STATS, T.ERROR, T.COMPILING,
+               T.OWNERSHIP, T.TILE_DONE, T.REGION]
 
 
 class DequeChannel:

@@ -92,7 +92,8 @@ class HostedEngine:
 
     def render(self, scene: SceneData, settings: RenderSettings, *, steal: bool = True, frame: int = 0,
                on_tile: TileCallback | None = None, tile: int = TILE_SIZE, samples_per_unit: int = SAMPLES_PER_UNIT,
-               units: list[WorkUnit] | None = None, planner: RoundPlanner | None = None) -> RenderResult:
+               units: list[WorkUnit] | None = None, planner: RoundPlanner | None = None,
+               on_progress: Callable[[Master], None] | None = None) -> RenderResult:
         """Render one frame and return it. `on_tile(tile, rasterizer)` runs in this thread for each new tile.
         Raises RenderFailed when an actor cannot load the scene or trace a unit, every actor is lost or units keep
         going missing, and RenderCancelled after `cancel()`; the actors are then stopped (the next render restarts
@@ -100,7 +101,8 @@ class HostedEngine:
         `plan_frame`'s (they are renumbered, and the result's `image` is then only meaningful through `on_tile`'s
         tiles). `planner`: sample the frame in rounds (adaptive.AdaptiveSampler): its first round instead of
         `plan_frame`'s units, its next ones within the same frame session; the result's `adaptive` is its
-        AdaptiveResult."""
+        AdaptiveResult. `on_progress(master)`: with rasterizer owners, which take in the tiles instead of the
+        master, runs as they report units in (`master.progress`)."""
         t0 = time.perf_counter()
         self._cancel.clear()
         master = None
@@ -118,7 +120,8 @@ class HostedEngine:
             live = self.names()
             master.start(render_id=self._renders, frame=frame, actors=live, settings=settings,
                          scene_hash=placement.digest, scene=placement.handle, units=units, steal=steal,
-                         hops=self.hops, on_tile=on_tile, groups=placement.groups, planner=planner)
+                         hops=self.hops, on_tile=on_tile, groups=placement.groups, planner=planner,
+                         owners=self.owner_names(), on_progress=on_progress)
             if self._cancel.is_set():  # cancelled while starting
                 master.stop()
             master.event_loop(idle_timeout=self.idle_timeout)
@@ -150,6 +153,10 @@ class HostedEngine:
             master.stop()
 
     # --- what each engine supplies ---
+    def owner_names(self) -> list[str]:
+        """The rasterizer owner actors this engine hosts; none where the master sums the tiles itself."""
+        return []
+
     def start(self) -> None:
         raise NotImplementedError
 

@@ -20,6 +20,10 @@ stopped and joined (terminated, then killed, if it does not stop in time), the s
 dies mid-frame, or stays silent too long while it holds work (then it is killed), is reported to the master, which
 re-issues its units. `cancel()` stops a render from any thread. `TROUPE_FAULTS` injects faults into every message
 between the master and the workers and between workers (`faults.py`).
+
+`LocalEngine(actors=4, owners=2)` adds two rasterizer owner processes (`tile_owner.TileOwner`): every worker has a
+pipe to each, and sends its TILEs there instead of to the master. A lost owner is reported to the master as a lost
+worker is; its tiles fall to the master and their units are traced again.
 """
 from __future__ import annotations
 
@@ -44,8 +48,10 @@ from .engine import DEFAULT_TRACER, HostedEngine, Placement, load_object, warm_t
 from .faults import KILLED_EXIT_CODE, Faults
 from .pipes import PipeReader, PipeWriter, Post
 from ..frame.master import DEFAULT_HOPS, SILENCE_FACTOR, SILENCE_FLOOR, Master
+from ..frame.ownership import owner_names
 from ..frame.payloads import group_arrays, group_digests, scene_digest
 from ..frame.rendering_actor import RenderingActor, neighbour_table
+from ..frame.tile_owner import TileOwner
 from ..render.jit import KERNEL_CACHE
 from ..scene.scene_data import SceneData
 
@@ -142,23 +148,30 @@ class SharedSceneOpener:
                     pass  # a view is still referenced somewhere; the mapping goes with the process
 
 
-def _worker_main(name: str, readers: dict, writers: dict, neighbours: list[str], tracer: str, parent: int,
-                 faults: Faults | None) -> None:
+def _open_post(name: str, readers: dict, writers: dict, parent: int, faults: Faults | None,
+               orphaned: Callable[[], None]):
+    """A worker process's channels, its Post and its inbox, under TROUPE_FAULTS where they are asked for. The
+    inbox calls `orphaned()` once the master is gone without shutting the process down."""
     # Ctrl-C reaches the whole process group; the parent decides how the workers stop.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     channels = {peer: PipeWriter(connection) for peer, connection in writers.items()}
     post = Post([PipeReader(connection, peer) for peer, connection in readers.items()], list(channels.values()))
-    actor: RenderingActor | None = None
 
     def inbox(timeout: float) -> bytes | None:
         data = post.wait(timeout)
         if data is None and (post.ended("master") or os.getppid() != parent):
-            actor.stop()  # orphaned: the master is gone without shutting us down
+            orphaned()
         return data
 
     if faults is not None:
         endpoint = faults.endpoint(name)
         channels, inbox = endpoint.wrap(channels), endpoint.inbox(inbox)
+    return channels, post, inbox
+
+
+def _worker_main(name: str, readers: dict, writers: dict, neighbours: list[str], tracer: str, parent: int,
+                 faults: Faults | None) -> None:
+    channels, post, inbox = _open_post(name, readers, writers, parent, faults, lambda: actor.stop())
     factory = load_object(tracer)
     actor = RenderingActor(name, channels, inbox, neighbours=neighbours, tracer_factory=factory,
                            open_scene=SharedSceneOpener())
@@ -168,6 +181,13 @@ def _worker_main(name: str, readers: dict, writers: dict, neighbours: list[str],
     warm_tracer(factory, on_compile=actor.announce_compiling)
     actor.event_loop()
     post.flush(time.monotonic() + _STOP_GRACE)  # what the last handlers sent (STATS, say) is still on its way
+
+
+def _owner_main(name: str, readers: dict, writers: dict, parent: int, faults: Faults | None) -> None:
+    channels, post, inbox = _open_post(name, readers, writers, parent, faults, lambda: owner.stop())
+    owner = TileOwner(name, channels, inbox)
+    owner.event_loop()
+    post.flush(time.monotonic() + _STOP_GRACE)  # its last REGION may still be on its way
 
 
 def _say_compiling() -> None:
@@ -244,15 +264,17 @@ class LocalEngine(HostedEngine):
 
     def __init__(self, actors: int | None = None, *, tracer: str = DEFAULT_TRACER, topology: str = "auto",
                  hops: int = DEFAULT_HOPS, silence_floor: float = SILENCE_FLOOR, start_method: str = "spawn",
-                 niceness: int = 0, python: str | None = None):
+                 niceness: int = 0, python: str | None = None, owners: int = 1):
         """`silence_floor`: the least time a worker holding work may stay silent before it is taken as hung,
         stopped, and its units re-issued (see Master.silent). `niceness`: run the workers at least this nice (an
         interface beside them stays responsive while they take every core). `python`: the interpreter the
-        workers run (default: this one's), for an application that embeds Python."""
+        workers run (default: this one's), for an application that embeds Python. `owners`: rasterizer owner
+        processes that sum the tiles (1: the master does)."""
         super().__init__()
         self.actors = actors or os.cpu_count() or 1
-        if self.actors < 1:
-            raise ValueError(f"--actors must be at least 1, not {self.actors}")
+        if self.actors < 1 or owners < 1:
+            raise ValueError(f"--actors and owners must be at least 1, not {self.actors} and {owners}")
+        self.owners = owners
         self.tracer, self.topology, self.hops, self.silence_floor = tracer, topology, hops, silence_floor
         self.niceness, self.python = niceness, python
         self._context = mp.get_context(start_method)
@@ -302,6 +324,14 @@ class LocalEngine(HostedEngine):
     def names(self) -> list[str]:
         return [f"actor-{i}" for i in range(self.actors)]
 
+    def owner_names(self) -> list[str]:
+        return owner_names(self.owners)
+
+    @property
+    def owner_pids(self) -> dict[str, int]:
+        owners = set(self.owner_names())
+        return {p.name: p.pid for p in self._processes if p.name in owners}
+
     def start(self) -> None:
         """Start the worker processes (render does this on first use)."""
         if self._processes:
@@ -309,10 +339,11 @@ class LocalEngine(HostedEngine):
         faults = self._faults = Faults.from_environment()
         if faults is not None:
             faults.announce()
-        names = self.names()
+        names, owners = self.names(), self.owner_names()
         table = neighbour_table(names, self.topology)
-        pairs = peer_pairs(table, self.hops)
-        _allow_open_files(4 * (len(pairs) + 2 * len(names)) + 256)
+        pairs = peer_pairs(table, self.hops) | {(actor, owner) for actor in names for owner in owners}
+        members = names + owners
+        _allow_open_files(4 * (len(pairs) + 2 * len(members)) + 256)
         opened: list = []  # every connection made here, closed here once its worker holds its copy
 
         def pipe():
@@ -321,22 +352,26 @@ class LocalEngine(HostedEngine):
             return reader, writer
 
         try:
-            to_actor = {n: pipe() for n in names}
-            to_master = {n: pipe() for n in names}
+            to_actor = {n: pipe() for n in members}
+            to_master = {n: pipe() for n in members}
             between = {pair: pipe() for pair in sorted(pairs)}
-            for name in names:
+            for name in members:
                 readers = {"master": to_actor[name][0],
                            **{a: ends[0] for (a, b), ends in between.items() if b == name}}
                 writers = {"master": to_master[name][1],
                            **{b: ends[1] for (a, b), ends in between.items() if a == name}}
-                p = self._context.Process(target=_worker_main, name=name, daemon=True,
-                                          args=(name, readers, writers, table[name], self.tracer, os.getpid(), faults))
+                if name in owners:
+                    target, args = _owner_main, (name, readers, writers, os.getpid(), faults)
+                else:
+                    target, args = _worker_main, (name, readers, writers, table[name], self.tracer, os.getpid(),
+                                                  faults)
+                p = self._context.Process(target=target, name=name, daemon=True, args=args)
                 with _spawn_executable(self.python):
                     p.start()
                 self._processes.append(p)
                 self._lower_priority(p.pid)
-            master_writers = {n: PipeWriter(to_actor[n][1]) for n in names}
-            master_readers = [PipeReader(to_master[n][0], n) for n in names]
+            master_writers = {n: PipeWriter(to_actor[n][1]) for n in members}
+            master_readers = [PipeReader(to_master[n][0], n) for n in members]
             kept = {id(w.connection) for w in master_writers.values()} | {id(r.connection) for r in master_readers}
             for connection in opened:
                 if id(connection) not in kept:

@@ -18,6 +18,9 @@ to the last TILE and request in, as on the other engines, and `setup_seconds` be
 mid-frame with `kill()` (from an `on_tile` callback, say): it stops at once, and the master hears of it
 `loss_detection` seconds later, as from a real engine's liveness check. `TROUPE_FAULTS` injects its faults as on
 the other engines, on the virtual clock (a killed actor dies where its process would exit).
+
+`owners=k` (k > 1) adds k rasterizer owners (`tile_owner.TileOwner`), each a host of its own that costs what the
+master's handlers cost (taking in a TILE is the same work there); with one, the master sums the tiles, as before.
 """
 from __future__ import annotations
 
@@ -29,9 +32,11 @@ from troupe.protocol import MessageType
 
 from ..frame.master import (DEFAULT_HOPS, SAMPLES_PER_UNIT, SILENCE_FLOOR, TILE_SIZE, Master, RenderCancelled,
                             RenderFailed, RoundPlanner, frame_units)
+from ..frame.ownership import owner_names
 from ..frame.payloads import scene_digest
 from ..frame.rasterizer import Rasterizer
 from ..frame.rendering_actor import RenderingActor, neighbour_table
+from ..frame.tile_owner import TileOwner
 from ..render.work import RenderSettings, TileResult, WorkUnit
 from ..scene.scene_data import SceneData
 from .engine import load_object
@@ -62,6 +67,7 @@ class SimulatedResult(RenderResult):
 
     setup_seconds: float = 0.0  # the render's start to the first RAY: scene distribution, loading, BVH
     master_busy: float = 0.0  # the master's CPU seconds in the tracing phase
+    owner_busy: float = 0.0  # the busiest rasterizer owner's CPU seconds over the render (0 without owners)
     # The master's CPU charged over the whole render, and what its handlers really took in this process (without
     # a transport's): where the second is much the larger, the measured costs miss something at this scale.
     master_charged: float = 0.0
@@ -141,12 +147,12 @@ class SimulatedEngine:
                  speeds: dict[str, float] | None = None, topology: str | int = "auto", hops: int = DEFAULT_HOPS,
                  tracer: str | None = None, recorded: dict[TileKey, TileResult] | None = None,
                  scene_distribution: str = "master", loss_detection: float = 1.0, spread: bool = True,
-                 silence_floor: float = SILENCE_FLOOR):
-        if actors < 1:
-            raise ValueError(f"actors must be at least 1, not {actors}")
+                 silence_floor: float = SILENCE_FLOOR, owners: int = 1):
+        if actors < 1 or owners < 1:
+            raise ValueError(f"actors and owners must be at least 1, not {actors} and {owners}")
         if scene_distribution not in SCENE_DISTRIBUTIONS:
             raise ValueError(f"unknown scene distribution {scene_distribution!r}: {', '.join(SCENE_DISTRIBUTIONS)}")
-        self.actors, self.calibration, self.network = actors, calibration, network
+        self.actors, self.owners, self.calibration, self.network = actors, owners, calibration, network
         self.speeds = dict(speeds or {})
         unknown = set(self.speeds) - set(self.names())
         if unknown:
@@ -179,6 +185,9 @@ class SimulatedEngine:
     def names(self) -> list[str]:
         return [f"actor-{i}" for i in range(self.actors)]
 
+    def owner_names(self) -> list[str]:
+        return owner_names(self.owners)
+
     def cancel(self) -> None:
         """Stop the render in progress (from an `on_tile` callback or another thread): it raises RenderCancelled
         before the next simulated event."""
@@ -208,7 +217,8 @@ class SimulatedEngine:
     def render(self, scene: SceneData, settings: RenderSettings, *, steal: bool = True, frame: int = 0,
                on_tile: Callable[[TileResult, Rasterizer], None] | None = None, tile: int = TILE_SIZE,
                samples_per_unit: int = SAMPLES_PER_UNIT, units: list[WorkUnit] | None = None,
-               planner: RoundPlanner | None = None) -> SimulatedResult:
+               planner: RoundPlanner | None = None,
+               on_progress: Callable[[Master], None] | None = None) -> SimulatedResult:
         """Render one frame in virtual time, as `LocalEngine.render` does (`units` and `planner` too). Raises
         RenderFailed when the master fails the frame or the simulation runs out of events before the frame is done."""
         wall = time.perf_counter()
@@ -226,7 +236,8 @@ class SimulatedEngine:
         events.running = self._hosts["master"]
         master.start(render_id=self._renders, frame=frame, actors=self.names(), settings=settings,
                      scene_hash=digest, scene={"digest": digest}, units=units, steal=steal, hops=self.hops,
-                     on_tile=on_tile, spread=self.spread, planner=planner)
+                     on_tile=on_tile, spread=self.spread, planner=planner, owners=self.owner_names(),
+                     on_progress=on_progress)
         ticking, ticked = None, events.now
         while master.phase not in ("done", "failed"):
             if self._cancelled:
@@ -283,6 +294,8 @@ class SimulatedEngine:
         self._hosts = {"master": Host("master", events, self.calibration.master)}
         for name in names:
             self._hosts[name] = Host(name, events, self.calibration.actor, self.speeds.get(name, 1.0))
+        for name in self.owner_names():
+            self._hosts[name] = Host(name, events, self.calibration.master)
         channels = {name: NetworkChannel(host, links) for name, host in self._hosts.items()}
         faults = Faults.from_environment()
         if faults is not None:
@@ -303,8 +316,15 @@ class SimulatedEngine:
                                    open_scene=self._scene_opener(host, scene, arrivals[name]), clock=host.clock)
             actor.peers.update(own)
             host.actor = actor
+        for name in self.owner_names():
+            host = self._hosts[name]
+            own, inbox = {"master": channels["master"]}, host.inbox
+            if faults is not None:
+                own, inbox = _faulty(faults, host, own, inbox)
+            host.actor = TileOwner(name, own, inbox, clock=host.clock)
         master_host = self._hosts["master"]
-        master_channels, master_inbox = {n: channels[n] for n in names}, master_host.inbox
+        master_channels = {n: channels[n] for n in names + self.owner_names()}
+        master_inbox = master_host.inbox
         if faults is not None:
             master_channels, master_inbox = _faulty(faults, master_host, master_channels, master_inbox)
         master = Master(master_channels, master_inbox, clock=master_host.clock)
@@ -343,6 +363,7 @@ class SimulatedEngine:
             normal=frame_image.normal, bvh_built=master.bvh_built, setup_seconds=master.trace_started,
             master_busy=sum(master_host.spent[k] for k in tracing), master_charged=sum(master_host.spent.values()),
             master_real=master_host.real_seconds, losses=self._losses(master),
+            owner_busy=max((sum(self._hosts[o].spent.values()) for o in self.owner_names()), default=0.0),
             traced_by={u: name for name, tracer in self._tracers.items() for u in tracer.traced}, wall_seconds=wall)
 
     def _losses(self, master: Master) -> dict[str, float]:

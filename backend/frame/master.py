@@ -17,6 +17,13 @@ come. When every live actor has asked in the new round and units are still missi
 are re-issued in blocks to the live actors, with one more round. A unit traced twice is dropped by id, so the image is
 bitwise that of a fault-free frame. `silent()` names an actor that holds work but has sent nothing for far longer than a
 unit takes, for the host to stop and report lost the same way.
+
+Rasterizer owners (`owners`, issue 24): with k > 1 owner actors, each tile goes to the owner of its band of the image
+(`ownership`), which sums it and tells the master only which units it took in (TILE_DONE). The owners are in every
+barrier: their HELLO to OWNERSHIP before any RAY, their TERMINATE_REQUEST in each round (sent once every live actor
+has asked them), and their REGION, the finished tiles' sums, answering TERMINATE_ACK; the frame's image is complete
+once every REGION is installed. A lost owner's tiles fall to the master: its reported units count as missing again,
+the new round names it lost, so the actors send those tiles here, and the units are re-issued as a lost actor's are.
 """
 from __future__ import annotations
 
@@ -29,6 +36,7 @@ from typing import Callable, Protocol
 
 from troupe.protocol import Actor, MessageType, method
 
+from .ownership import MASTER, owner_of, region_from_wire, tile_done_from_wire, units_to_array
 from .payloads import PayloadError, check_unit_within, settings_to_wire, tile_from_wire, unit_to_wire
 from .rasterizer import FrameImage, Rasterizer
 from ..render.work import RenderSettings, TileResult, WorkUnit
@@ -152,16 +160,22 @@ class Master(Actor):
     def start(self, *, render_id: int, frame: int, actors: list[str], settings: RenderSettings, scene_hash: str,
               scene: dict, units: list[WorkUnit], steal: bool = True, hops: int = DEFAULT_HOPS,
               on_tile: Callable[[TileResult, Rasterizer], None] | None = None,
-              groups: dict[str, str] | None = None, spread: bool = True, planner: RoundPlanner | None = None) -> None:
+              groups: dict[str, str] | None = None, spread: bool = True, planner: RoundPlanner | None = None,
+              owners: list[str] = (), on_progress: Callable[[Master], None] | None = None) -> None:
         """Begin a frame: SCENE to every actor. `scene` is the SCENE payload's "scene" (inline arrays or a host's
         handle); `groups`, the digest of each of its array groups, lets an actor keep its BVH while the geometry
         is unchanged. `on_tile(tile, rasterizer)` is called for each new tile; `rasterizer.preview()` is the image
         so far. `spread`: deal the blocks in `spread_over_image` order (False: in plan order, for the study of
         what spreading gains). `planner`: sampling rounds within this frame (adaptive sampling): once every unit's
         TILE is in, `planner.next_round(rasterizer)` gives the next round's units (numbered on from the frame's),
-        handed out as a new round of the barrier, until it gives none."""
+        handed out as a new round of the barrier, until it gives none. `owners`: the rasterizer owner actors
+        (none: the master sums every tile itself); the master then sees no tile, and calls `on_progress(master)`
+        instead as owners report units in (`progress`)."""
         if not actors:
             raise ValueError("a frame needs at least one actor")
+        if owners and planner is not None:
+            raise ValueError("adaptive sampling reads every tile's sums between rounds: it needs the master to own "
+                             "the tiles (one rasterizer)")
         self.render_id, self.frame, self.settings, self.units = render_id, frame, settings, units
         self.steal, self.hops, self.on_tile, self.spread = steal, hops, on_tile, spread
         self.planner = planner
@@ -169,6 +183,11 @@ class Master(Actor):
         self.live = list(actors)
         self.lost: list[str] = []
         self.rasterizer = Rasterizer(settings.width, settings.height, settings.spp, units, settings.features)
+        # `bands` name the owners of the image's bands for the whole frame; `owners` are those still live.
+        self.bands, self.owners, self.on_progress = list(owners), list(owners), on_progress
+        self.reported: dict[str, set[int]] = {o: set() for o in self.owners}  # owner -> units it took in
+        self.reported_count = 0
+        self.regions: set[str] = set()  # the owners whose finished tiles are installed
         self.round = 0
         self.asked: set[str] = set()
         self.ready: dict[str, dict] = {}
@@ -178,7 +197,7 @@ class Master(Actor):
         self.failure: str | None = None
         self.callback_error: BaseException | None = None
         self.trace_started = self.trace_ended = None
-        self.heard = {a: self._clock() for a in self.live}  # actor -> when the master last heard from it
+        self.heard = {a: self._clock() for a in self.members}  # actor -> when the master last heard from it
         self.reminded: dict[str, float] = {}  # actor -> when the master last sent it a reminder (see `_remind`)
         self.reminders = 0
         self.slowest_unit = 0.0
@@ -190,8 +209,33 @@ class Master(Actor):
                    "scene": scene}
         if groups is not None:
             payload["groups"] = groups
+        if self.bands:
+            payload["owners"] = self.bands
         for actor in self.live:
             self.send(actor, M.SCENE, payload)
+        for owner in self.owners:
+            owned = [u for u in units if self._owner(u) == owner]
+            self.send(owner, M.OWNERSHIP, {"render": render_id, "frame": frame, "features": settings.features,
+                                           "units": units_to_array(owned), "actors": self.live})
+
+    @property
+    def members(self) -> list[str]:
+        """The live rendering actors and owners: everyone the frame's barriers wait on."""
+        return self.live + self.owners
+
+    @property
+    def progress(self) -> float:
+        """The fraction of the frame's units whose tiles are in, here or at an owner."""
+        issued = self.rasterizer.issued
+        return (self.rasterizer.received + self.reported_count) / issued if issued else 1.0
+
+    def _complete(self) -> bool:
+        return self.rasterizer.received + self.reported_count == self.rasterizer.issued
+
+    def missing(self) -> list[WorkUnit]:
+        """The units whose tiles are neither here nor at a live owner."""
+        reported = set().union(*self.reported.values())
+        return [u for u in self.rasterizer.missing() if u.unit_id not in reported]
 
     def outstanding(self) -> dict[str, list[int]]:
         """Unit ids whose TILE is not in yet, by the actor they were last issued to (a stolen unit stays under its
@@ -209,12 +253,13 @@ class Master(Actor):
         the longest silent one that was issued outstanding units, else the longest silent one. One at a time,
         because a thief waiting for a hung victim's answer is silent too; the new round that the loss opens frees
         it."""
-        waited_for = {"loading": self.ready, "tracing": self.asked, "stats": self.stats}.get(self.phase)
+        waited_for = {"loading": self.ready, "tracing": self.asked,
+                      "stats": set(self.stats) | self.regions}.get(self.phase)
         if waited_for is None:
             return []
         limit = self.silence_limit(floor)
         now = self._clock()
-        quiet = {a: now - self.heard.get(a, now) for a in self.live if a not in waited_for}
+        quiet = {a: now - self.heard.get(a, now) for a in self.members if a not in waited_for}
         quiet = {a: q for a, q in quiet.items() if q > (COMPILE_SILENCE_LIMIT if a in self.compiling else limit)}
         holders = set(self.holder.values())
         suspects = [a for a in quiet if a in holders] or list(quiet)
@@ -243,7 +288,7 @@ class Master(Actor):
             return
         if self._clock() - self.idle_since < self.missing_grace:
             return
-        missing = self.rasterizer.missing()
+        missing = self.missing()
         if self.retries >= MISSING_RETRIES:
             return self._fail(f"{len(missing)} work unit(s) never came back although every actor was idle, after "
                               f"{MISSING_RETRIES} re-issues (units {', '.join(str(u.unit_id) for u in missing[:8])}"
@@ -265,10 +310,10 @@ class Master(Actor):
         if self.phase == "tracing":
             # Holders too: one whose TILE was lost is as idle as one whose END_OF_FRAME was, and one still busy
             # with a unit takes the reminder after its units, as it takes the END_OF_FRAME it answers.
-            waiting = [a for a in self.live if a not in self.asked]
+            waiting = [a for a in self.members if a not in self.asked]
             message, payload = M.END_OF_FRAME, {**self._end_of_frame, "remind": True}
         elif self.phase == "stats":
-            waiting = [a for a in self.live if a not in self.stats]
+            waiting = [a for a in self.live if a not in self.stats] + [o for o in self.owners if o not in self.regions]
             message, payload = M.TERMINATE_ACK, {"frame": self.frame}
         else:
             return
@@ -311,7 +356,7 @@ class Master(Actor):
         self._maybe_issue()
 
     def _maybe_issue(self) -> None:
-        if self.phase != "loading" or any(a not in self.ready for a in self.live):
+        if self.phase != "loading" or any(a not in self.ready for a in self.members):
             return
         self.phase = "tracing"
         self.trace_started = self._clock()
@@ -330,10 +375,10 @@ class Master(Actor):
         self.asked.clear()
         self.idle_since = None
         now = self._clock()
-        self.heard = {a: now for a in self.live}  # every round gives each actor a fresh silence limit
+        self.heard = {a: now for a in self.members}  # every round gives each actor a fresh silence limit
         payload = self._end_of_frame = {"frame": self.frame, "round": self.round, "steal": self.steal,
                                         "hops": self.hops, "lost": list(self.lost)}
-        for actor in self.live:
+        for actor in self.members:
             self.send(actor, M.END_OF_FRAME, payload)
 
     # --- tracing ---
@@ -346,15 +391,11 @@ class Master(Actor):
             log.warning("master: rejected a TILE from %s: %s", msg.sender, err)
             return
         self.heard[msg.sender] = self._clock()
-        if self.phase not in ("tracing", "stats") or not self.rasterizer.add(tile):
-            self.duplicates += 1
+        if self.phase not in ("tracing", "stats") or self._owner(tile.unit) != MASTER or \
+                not self.rasterizer.add(tile):
+            self.duplicates += 1  # or a tile a live owner sums: its owner has it, or will have it re-issued
             return
-        self.slowest_unit = max(self.slowest_unit, tile.seconds)
-        self.holder.pop(tile.unit.unit_id, None)
-        if self.idle_since is not None:
-            # Every actor has asked to terminate, yet tiles still come: one that asked has stolen work since.
-            # Missing units are re-issued only after a grace period in which none came.
-            self.idle_since = self._clock()
+        self._unit_in(tile.unit.unit_id, tile.seconds)
         if self.on_tile is not None:
             try:
                 self.on_tile(tile, self.rasterizer)
@@ -363,26 +404,71 @@ class Master(Actor):
                 return self._fail(f"the tile callback raised {err!r}")
         self._maybe_finish()
 
+    @method(M.TILE_DONE)
+    def on_tile_done(self, msg) -> None:
+        try:
+            frame, unit_ids, seconds, tracers = tile_done_from_wire(msg.payload)
+        except PayloadError as err:
+            self.rejected += 1
+            log.warning("master: rejected a TILE_DONE from %s: %s", msg.sender, err)
+            return
+        if msg.sender not in self.owners or frame != self.frame or self.phase not in ("tracing", "stats"):
+            return  # a lost owner's (its tiles are the master's now), or another frame's
+        reported = self.reported[msg.sender]
+        now = self._clock()
+        self.heard[msg.sender] = now
+        for unit_id, unit_seconds, tracer in zip(unit_ids, seconds, tracers):
+            unit = self.rasterizer.unit(unit_id)
+            if unit is None or unit_id in reported:
+                self.duplicates += 1
+                continue
+            if self._owner(unit) != msg.sender or self.rasterizer.has(unit_id):
+                self.rejected += 1  # not its tile, or the master's own since an owner was lost
+                continue
+            reported.add(unit_id)
+            self.reported_count += 1
+            if tracer in self.heard:
+                self.heard[tracer] = now
+            self._unit_in(unit_id, unit_seconds)
+        if self.on_progress is not None:
+            try:
+                self.on_progress(self)
+            except Exception as err:  # noqa: BLE001 - the caller's callback failed: the render ends with its error
+                self.callback_error = err
+                return self._fail(f"the progress callback raised {err!r}")
+        self._maybe_finish()
+
+    def _owner(self, unit: WorkUnit) -> str:
+        return owner_of(unit, self.settings.width, self.settings.height, self.bands, self.lost)
+
+    def _unit_in(self, unit_id: int, seconds: float) -> None:
+        self.slowest_unit = max(self.slowest_unit, seconds)
+        self.holder.pop(unit_id, None)
+        if self.idle_since is not None:
+            # Every actor has asked to terminate, yet tiles still come: one that asked has stolen work since.
+            # Missing units are re-issued only after a grace period in which none came.
+            self.idle_since = self._clock()
+
     @method(M.TERMINATE_REQUEST)
     def on_terminate_request(self, msg) -> None:
         p = msg.payload
         if (self.phase == "tracing" and isinstance(p, dict) and _is(p.get("frame"), self.frame)
-                and _is(p.get("round"), self.round) and msg.sender in self.live):
+                and _is(p.get("round"), self.round) and msg.sender in self.members):
             self.asked.add(msg.sender)
             self.heard[msg.sender] = self._clock()
             self._maybe_finish()
 
     def _maybe_finish(self) -> None:
-        if self.phase != "tracing" or any(a not in self.asked for a in self.live):
+        if self.phase != "tracing" or any(a not in self.asked for a in self.members):
             return
-        if not self.rasterizer.complete:
+        if not self._complete():
             if not self.lost:
                 # A TILE is still on its way (a transport that does not keep one sender's order), or was lost:
                 # `tick` hands the missing units out again if nothing comes within the grace period.
                 if self.idle_since is None:
                     self.idle_since = self._clock()
                 return
-            missing = self.rasterizer.missing()
+            missing = self.missing()
             log.warning("master: frame %d: %d units were on lost actors %s; re-issuing them", self.frame,
                         len(missing), ", ".join(self.lost))
             self.reissued += len(missing)
@@ -392,8 +478,8 @@ class Master(Actor):
             return
         self.trace_ended = self._clock()
         self.phase = "stats"
-        self.heard = {a: self.trace_ended for a in self.live}
-        for actor in self.live:
+        self.heard = {a: self.trace_ended for a in self.members}
+        for actor in self.members:
             self.send(actor, M.TERMINATE_ACK, {"frame": self.frame})
 
     def _next_sampling_round(self) -> bool:
@@ -423,8 +509,28 @@ class Master(Actor):
             self.stats[msg.sender] = msg.payload
             self._maybe_done()
 
+    @method(M.REGION)
+    def on_region(self, msg) -> None:
+        if self.phase != "stats" or msg.sender not in self.owners or msg.sender in self.regions:
+            return
+        try:
+            frame, tiles, nonfinite = region_from_wire(msg.payload)
+            if frame != self.frame:
+                return
+            for rect, sums, samples, rays, alpha in tiles:
+                self.rasterizer.install(rect, sums, samples, rays, alpha)
+        except (PayloadError, ValueError) as err:
+            return self._fail(f"{msg.sender} handed in a region that does not fit the frame: {err}")
+        self.rasterizer.nonfinite += nonfinite
+        self.regions.add(msg.sender)
+        self.heard[msg.sender] = self._clock()
+        if len(self.regions) == len(self.owners):
+            self.trace_ended = self._clock()  # the image is whole only now
+        self._maybe_done()
+
     def _maybe_done(self) -> None:
-        if self.phase == "stats" and all(a in self.stats for a in self.live):
+        if self.phase == "stats" and all(a in self.stats for a in self.live) and \
+                all(o in self.regions for o in self.owners):
             self.phase = "done"
             self.stop()
 
@@ -444,11 +550,13 @@ class Master(Actor):
         """The hosting engine saw `actor` gone (its process exited, its host stopped answering, or it stopped an
         actor that `silent` named): its outstanding units will be re-issued. Called by the host between two
         messages, never by a message: a verdict that an actor is lost is the master's and its host's own."""
-        if self.phase in ("idle", "done", "failed") or actor not in self.live:
+        if self.phase in ("idle", "done", "failed") or actor not in self.members:
             return
         log.warning("master: frame %d: lost %s (%s)", self.frame, actor, why)
-        self.live.remove(actor)
         self.lost.append(actor)
+        if actor in self.owners:
+            return self._lose_owner(actor)
+        self.live.remove(actor)
         if not self.live:
             return self._fail(f"every actor was lost (the last, {actor}: {why})")
         if self.phase == "loading":
@@ -458,6 +566,24 @@ class Master(Actor):
             self.round += 1
             self._broadcast_end_of_frame()
         self._maybe_done()
+
+    def _lose_owner(self, owner: str) -> None:
+        """The owner's tiles are the master's from here on: what it took in is missing again, unless its region is
+        installed already."""
+        self.owners.remove(owner)
+        reported = self.reported.pop(owner)
+        if owner in self.regions:
+            self.regions.discard(owner)
+            return self._maybe_done()
+        self.reported_count -= len(reported)
+        if self.phase == "loading":
+            return self._maybe_issue()
+        if self.phase == "stats":
+            # Its region is gone with it: trace its tiles again, in a new round of the same frame.
+            self.phase, self.trace_ended = "tracing", None
+            self.stats.clear()
+        self.round += 1
+        self._broadcast_end_of_frame()
 
     def _fail(self, why: str) -> None:
         self.failure = why

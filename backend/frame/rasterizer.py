@@ -48,7 +48,7 @@ class _TileSums:
     a tile is added in microseconds: this bounds how many tiles a second one master takes in), and the ranges that
     arrived before one ahead of them."""
 
-    __slots__ = ("starts", "next", "samples", "rays", "sums", "alpha", "waiting")
+    __slots__ = ("starts", "next", "samples", "rays", "sums", "alpha", "waiting", "units")
 
     def __init__(self, starts: list[int], height: int, width: int, layers: int):
         self.starts = sorted(starts)
@@ -58,6 +58,7 @@ class _TileSums:
         self.sums = np.zeros((layers, height, width, 3), np.float64)
         self.alpha: np.ndarray | None = None  # (h, w) float64, from the first tile with alpha on
         self.waiting: dict[int, tuple[int, list[np.ndarray], np.ndarray | None]] = {}  # s0 -> (samples, layers, alpha)
+        self.units: list[WorkUnit] = []  # the units issued for this rectangle
 
 
 class Rasterizer:
@@ -89,11 +90,59 @@ class Rasterizer:
                 raise ValueError(f"work unit {unit.unit_id} starts at sample {unit.s0}, not after the tile's "
                                  f"ranges so far (the last starts at {sums.starts[-1]})")
             sums.starts.append(unit.s0)
+            sums.units.append(unit)
             self._issued[unit.unit_id] = (unit, sums)
 
     @property
     def complete(self) -> bool:
         return len(self._received) == len(self._issued)
+
+    @property
+    def issued(self) -> int:
+        """How many units the frame has."""
+        return len(self._issued)
+
+    @property
+    def received(self) -> int:
+        """How many of the frame's units have their tile in."""
+        return len(self._received)
+
+    def unit(self, unit_id: int) -> WorkUnit | None:
+        """The frame's unit of that id, None for an id it never issued."""
+        issued = self._issued.get(unit_id)
+        return None if issued is None else issued[0]
+
+    def has(self, unit_id: int) -> bool:
+        """Whether `unit_id`'s tile is in."""
+        return unit_id in self._received
+
+    def finished_tiles(self) -> list[tuple[tuple[int, int, int, int], np.ndarray, int, int, np.ndarray | None]]:
+        """Every tile rectangle whose sample ranges are all in: (rect, its float64 sums (layers, h, w, 3), its
+        samples, its rays, its alpha sums or None), what a rasterizer owner hands the master (`install`)."""
+        return [(rect, sums.sums, sums.samples, sums.rays, sums.alpha) for rect, sums in self._tiles.items()
+                if sums.next == len(sums.starts)]
+
+    def install(self, rect: tuple[int, int, int, int], sums: np.ndarray, samples: int, rays: int,
+                alpha: np.ndarray | None) -> None:
+        """Take a finished tile's ordered sums as another rasterizer summed them (a rasterizer owner's): its
+        units count as received, and `result()` gives the bits it would have given had the tiles come here.
+        Raises ValueError for a rectangle the frame does not have, one already summed here, or sums of another
+        shape or sample count."""
+        tile = self._tiles.get(rect)
+        if tile is None or tile.next or tile.waiting:
+            raise ValueError(f"tile {rect} is not a tile of this frame still to be summed")
+        expected = sum(unit.samples for unit in tile.units)
+        if sums.shape != tile.sums.shape or sums.dtype != np.float64 or samples != expected:
+            raise ValueError(f"tile {rect}: sums of {sums.dtype}{sums.shape} over {samples} samples, not float64"
+                             f"{tile.sums.shape} over {expected}")
+        if alpha is not None and (alpha.shape != tile.sums.shape[1:3] or alpha.dtype != np.float64):
+            raise ValueError(f"tile {rect}: alpha sums of {alpha.dtype}{alpha.shape}, not float64"
+                             f"{tile.sums.shape[1:3]}")
+        tile.sums[...] = sums
+        tile.alpha = None if alpha is None else alpha.copy()
+        self.alpha = self.alpha or alpha is not None
+        tile.samples, tile.rays, tile.next = samples, rays, len(tile.starts)
+        self._received.update(unit.unit_id for unit in tile.units)
 
     def missing(self) -> list[WorkUnit]:
         return [unit for uid, (unit, _) in self._issued.items() if uid not in self._received]

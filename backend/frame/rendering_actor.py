@@ -7,7 +7,8 @@ scene travels out of band (shared memory, an object store), a scene opener.
 The frame protocol as this actor sees it (Heirich & Arvo 1997, §2.2):
 - SCENE loads the scene (if its hash is new) and builds the tracer (if the scene or the settings are new; its BVH is
   kept where the geometry is unchanged), then says HELLO.
-- RAY traces one unit and sends its TILE to the master.
+- RAY traces one unit and sends its TILE to its tile's owner (`ownership.owner_of`: the master, unless the SCENE
+  named rasterizer owners and that one is not lost).
 - END_OF_FRAME ranks below RAY, so it only runs once this actor's own RAY units are done. It starts a steal
   round: one STEAL to each neighbour, each carrying a hop budget and a direction.
 - STEAL: an actor with at least two RAY units queued (one, if the thief traces a path in less than half its time)
@@ -17,7 +18,7 @@ The frame protocol as this actor sees it (Heirich & Arvo 1997, §2.2):
 - TRANSFER ranks above everything but SHUTDOWN, so stolen work lands between two ray batches; its units are queued
   here as RAY messages. Once every STEAL of the round is answered, the actor either has RAY work again (it
   re-arms with an END_OF_FRAME to itself, which runs after that work) or it asks the master to terminate — once
-  per round — and tries again after a back-off (one unit's trace time, doubling to STEAL_RETRY_CAP) until the
+  per round, and every live owner first, so that each owner knows it has this actor's TILEs — and tries again after a back-off (one unit's trace time, doubling to STEAL_RETRY_CAP) until the
   frame ends: a victim that was slow (a straggler) or held more than its neighbours could take the first time
   still has units to give, and thieves that gave up at once would leave them to it.
 - TERMINATE_ACK ends the frame here: the actor sends its STATS and resets its counters.
@@ -32,6 +33,7 @@ from typing import Callable
 
 from troupe.protocol import Actor, MessageType, method
 
+from .ownership import owner_of
 from .payloads import (PayloadError, check_unit_within, is_int, require, settings_from_wire, tile_to_wire,
                        unit_from_wire, unit_to_wire)
 from ..scene.scene_data import SceneData
@@ -123,6 +125,7 @@ class RenderingActor(Actor):
         self._tracer = None
         self._tickets = 0
         self._sent_stats: tuple[int | None, dict] | None = None  # (frame, STATS) last sent, until the next SCENE
+        self._owners: list[str] = []  # the frame's rasterizer owners, as its SCENE named them
         self._steal_deadline: int | None = None  # the timer that gives up the steal round in flight
         self._reset_frame()
 
@@ -143,6 +146,9 @@ class RenderingActor(Actor):
             groups = p.get("groups", {})
             if not isinstance(groups, dict):
                 raise PayloadError(f"SCENE groups must map group names to digests, not {groups!r:.80}")
+            owners = p.get("owners", [])
+            if not isinstance(owners, list) or not all(isinstance(o, str) and o in self.channels for o in owners):
+                raise PayloadError(f"SCENE owners must be names of actors this one has channels to: {owners!r:.80}")
         except PayloadError as err:
             return self._reject(msg, err)
         load = bvh = 0.0
@@ -179,6 +185,7 @@ class RenderingActor(Actor):
             keep = None  # the old scene's arrays must have no user left when it is released
             if release_old is not None:
                 release_old()
+        self._owners = owners
         self._time["load"] += load
         self._time["bvh"] += bvh
         self.send("master", M.HELLO, {"render": p["render"], "hash": p["hash"], "load": load, "bvh": bvh,
@@ -213,7 +220,8 @@ class RenderingActor(Actor):
         self._units += 1
         self._paths += unit.paths
         self._rays += int(tile.rays)
-        self.send("master", M.TILE, tile_to_wire(tile))
+        owner = owner_of(unit, self._settings.width, self._settings.height, self._owners, self._lost)
+        self.send(owner, M.TILE, tile_to_wire(tile))
 
     # --- load balancing ---
     @method(M.END_OF_FRAME)
@@ -287,7 +295,11 @@ class RenderingActor(Actor):
         frame_round = (self._eof["frame"], self._eof["round"])
         if self._asked != frame_round:
             self._asked = frame_round
-            self.send("master", M.TERMINATE_REQUEST, {"frame": frame_round[0], "round": frame_round[1]})
+            request = {"frame": frame_round[0], "round": frame_round[1]}
+            for owner in self._owners:
+                if owner not in self._lost:
+                    self.send(owner, M.TERMINATE_REQUEST, request)
+            self.send("master", M.TERMINATE_REQUEST, request)
         if self._eof["steal"] and any(n not in self._lost for n in self.neighbours):
             mean_unit = self._time["trace"] / self._units if self._units else STEAL_RETRY_FIRST
             self._retry_delay = min(STEAL_RETRY_CAP, 2.0 * self._retry_delay if self._retry_delay else mean_unit)
