@@ -12,6 +12,11 @@ Units follow Cycles, so that a scene renders equally bright in Troupe and in Cyc
 - an area light of power P and area A has radiance P / (π A) (P / π when the light's power is not normalised);
 - a sun's strength is the irradiance it gives a surface facing it;
 - world and emission colours × strength are radiance.
+
+Ray visibility (Object › Visibility › Ray Visibility, and the world's) travels as `troupe:visibility:<kind>` bool
+attributes, kind camera, diffuse, glossy, transmission or shadow, authored false on an object's instance prim,
+a light's prim or the environment's DomeLight for each kind that is off (the loader's module doc gives their
+meaning); a light's Cast Shadow off is warned about.
 """
 from __future__ import annotations
 
@@ -39,6 +44,9 @@ MESH_LIKE = {"MESH", "CURVE", "SURFACE", "META", "FONT"}
 NOT_RENDERED = {"EMPTY", "CAMERA", "ARMATURE", "LATTICE", "SPEAKER", "LIGHT_PROBE", "LIGHTPROBE"}
 # Blender 5 always uses nodes for materials and worlds and deprecates the switch.
 HAS_USE_NODES = bpy.app.version < (5, 0, 0)
+# The kinds of ray of troupe:visibility:<kind>, in scene_data.RAY_KINDS' order, and the Object property of each.
+RAY_VISIBILITY = {"camera": "visible_camera", "diffuse": "visible_diffuse", "glossy": "visible_glossy",
+                  "transmission": "visible_transmission", "shadow": "visible_shadow"}
 
 
 class ExportError(Exception):
@@ -104,7 +112,8 @@ class MeshPart:
 
 @dataclass
 class Light:
-    """One UsdLux light: `kind` is the schema name; the transform has no scale (sizes carry it)."""
+    """One UsdLux light: `kind` is the schema name; the transform has no scale (sizes carry it); `hidden` the kinds
+    of ray that do not see it."""
 
     name: str
     kind: str  # "SphereLight", "RectLight", "DiskLight", "DistantLight"
@@ -116,6 +125,7 @@ class Light:
     radius: float = 0.0
     angle: float = 0.0  # DistantLight: angular diameter in degrees
     cone: tuple[float, float] | None = None  # spot: (cone half angle in degrees, softness)
+    hidden: tuple[str, ...] = ()
 
 
 @dataclass
@@ -138,6 +148,7 @@ class CameraData:
 @dataclass
 class Dome:
     color: tuple[float, float, float]
+    hidden: tuple[str, ...] = ()  # the kinds of ray that do not see the world (its Ray Visibility)
     texture: str | None = None  # a lat-long image file: the world's Environment Texture
     world_from_map: np.ndarray | None = None  # (3, 3): the texture's UsdLux lat-long frame in Blender's world
 
@@ -427,6 +438,22 @@ def _light_color(light) -> tuple[float, float, float]:
     return tuple(float(c) for c in color)
 
 
+def hidden_from(obj) -> tuple[str, ...]:
+    """The kinds of ray (RAY_VISIBILITY's) that an object's Ray Visibility turns off."""
+    return tuple(kind for kind, prop in RAY_VISIBILITY.items() if not getattr(obj, prop, True))
+
+
+def convert_light_object(obj, matrix, name, warn) -> Light | None:
+    """A light object: its light data (`convert_light`) and its Ray Visibility. A light's own shadow ray is its Cast
+    Shadow, not the object's Shadow visibility (Cycles shows none for a light)."""
+    light = convert_light(obj.data, matrix, name, warn)
+    if light is not None:
+        light.hidden = tuple(kind for kind in hidden_from(obj) if kind != "shadow")
+        if not getattr(obj.data, "use_shadow", True):
+            warn(f"light '{name}': Cast Shadow off is not supported; it casts shadows")
+    return light
+
+
 def convert_light(light, matrix, name, warn) -> Light | None:
     """A Blender light and its world matrix → a UsdLux light with Cycles' brightness (see the module doc)."""
     power = light.energy * 2.0 ** getattr(light, "exposure", 0.0)
@@ -531,6 +558,15 @@ LATLONG_IN_BLENDER = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]
 
 
 def convert_world(world, warn) -> Dome | None:
+    """The world's background (`_world_background`) and its Ray Visibility (the Cycles add-on's)."""
+    dome = _world_background(world, warn)
+    visibility = getattr(world, "cycles_visibility", None) if world is not None else None
+    if dome is not None and visibility is not None:
+        dome.hidden = tuple(kind for kind in RAY_VISIBILITY if not getattr(visibility, kind, True))
+    return dome
+
+
+def _world_background(world, warn) -> Dome | None:
     """The world's background → a DomeLight: a constant colour × strength, or an Environment Texture (an
     equirectangular image, optionally turned by a Mapping node) × strength; None when it is black."""
     if world is None:
@@ -674,8 +710,14 @@ def write_mesh(stage, path: Sdf.Path, part: MeshPart) -> None:
             Vt.Vec2fArray.FromNumpy(np.ascontiguousarray(uvs)))
 
 
+def write_visibility(prim: Usd.Prim, hidden) -> None:
+    for kind in hidden:
+        prim.CreateAttribute(f"troupe:visibility:{kind}", Sdf.ValueTypeNames.Bool).Set(False)
+
+
 def write_light(stage, path: Sdf.Path, light: Light) -> None:
     schema = getattr(UsdLux, light.kind).Define(stage, path)
+    write_visibility(schema.GetPrim(), light.hidden)
     _set_transform(schema, light.to_world)
     schema.CreateColorAttr(Gf.Vec3f(*light.color))
     schema.CreateIntensityAttr(light.intensity)
@@ -760,10 +802,11 @@ class _StageWriter:
                 self.prototypes[key] = proto
         return self.prototypes[key]
 
-    def instance(self, name: str, matrix: np.ndarray, proto: _Prototype, materials) -> None:
+    def instance(self, name: str, matrix: np.ndarray, proto: _Prototype, materials, hidden=()) -> None:
         path = self.names.child(OBJECTS, name)
         xform = UsdGeom.Xform.Define(self.stage, path)
         _set_transform(xform, matrix)
+        write_visibility(xform.GetPrim(), hidden)
         xform.GetPrim().GetReferences().AddInternalReference(proto.path)
         for part_name, slot in proto.parts:
             # The binding is authored on the instance: a reference cannot carry a path outside its prototype.
@@ -815,9 +858,9 @@ def export_depsgraph(depsgraph) -> Export:
             materials = _slot_materials(obj)
             proto = writer.prototype(obj, materials)
             if proto is not None:
-                writer.instance(name, matrix, proto, materials)
+                writer.instance(name, matrix, proto, materials, hidden_from(obj))
         elif obj.type == "LIGHT":
-            light = convert_light(obj.data, matrix, name, warn)
+            light = convert_light_object(obj, matrix, name, warn)
             if light is not None:
                 writer.light(light)
         elif obj.type not in NOT_RENDERED:
@@ -829,6 +872,7 @@ def export_depsgraph(depsgraph) -> Export:
         usd = UsdLux.DomeLight.Define(writer.stage, ENVIRONMENT)
         usd.CreateColorAttr(Gf.Vec3f(*dome.color))
         usd.CreateIntensityAttr(1.0)
+        write_visibility(usd.GetPrim(), dome.hidden)
         if dome.texture is not None:
             usd.CreateTextureFileAttr(Sdf.AssetPath(dome.texture))
             usd.CreateTextureFormatAttr(UsdLux.Tokens.latlong)

@@ -31,7 +31,7 @@ TROUPE = str(Path(sys.executable).with_name("troupe"))
 def every_feature_stage(tmp_path: Path) -> Path:
     """One stage with every kind of thing the kernel reads: image textures on each input (base colour, roughness,
     metallic, normal, emission, a cut-out's opacity), smooth and rough glass, a thin sheet, an emissive mesh, every
-    UsdLux light, a lat-long environment map and a thin-lens camera."""
+    UsdLux light, a lat-long environment map, ray visibility of objects and lights and a thin-lens camera."""
     stage = new_stage(tmp_path, "features.usda")
     camera = UsdGeom.Camera(stage.GetPrimAtPath("/W/Cam"))
     camera.AddTranslateOp().Set(Gf.Vec3d(0, 0, 5))
@@ -78,6 +78,9 @@ def every_feature_stage(tmp_path: Path) -> Path:
         light.CreateIntensityAttr(5.0)
         light.AddTranslateOp().Set(Gf.Vec3d(0.3, -0.3, 2.5))
     UsdLux.SphereLight.Define(stage, "/W/Point").CreateTreatAsPointAttr(True)
+    # Ray visibility: a ball the camera does not see, one that casts no shadow, a light the camera does not see.
+    for path, kind in (("/W/SmoothBall", "camera"), ("/W/RoughBall", "shadow"), ("/W/Rect", "camera")):
+        stage.GetPrimAtPath(path).CreateAttribute(f"troupe:visibility:{kind}", Sdf.ValueTypeNames.Bool).Set(False)
     stage.GetRootLayer().Save()
     return tmp_path / "features.usda"
 

@@ -32,13 +32,14 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..scene.scene_data import SEEN_BY_CAMERA, SEEN_BY_SHADOW
 from . import rng, shading, sobol
 from .bsdfs import surface, thin_dielectric
 from .camera import HEIGHT, LENS_RADIUS, TAN_Y, generate1
 from .embree import intersect, occluded
 from .jit import leaf, njit
 from .lights import emissive_mesh, light_set
-from .lights.base import PMF
+from .lights.base import PMF, VISIBILITY
 from .sampling import basis, power_heuristic
 
 RR_DEPTH = 5  # Mitsuba's default: roulette starts after five bounces
@@ -52,9 +53,9 @@ MIS, BSDF_ONLY, LIGHT_ONLY = 0, 1, 2  # how emitters are found (see PathTracer)
 NO_LIMIT = 1 << 40  # a bounce limit that is none
 # A path's bounce counts by kind: surface.DIFFUSE_BOUNCE, GLOSSY_BOUNCE and TRANSMISSION_BOUNCE, then these.
 TRANSPARENT_BOUNCE, ENDED = 3, 4  # transparent passes; 1 once a kind ran out (the path's next surface is its last)
-# Indices in options: whether bounces are limited by kind, the four limits from LIMITS on, clamping, and a
-# transparent film.
-LIMITS_ON, LIMITS, CLAMPING, TRANSPARENT = 11, 12, 16, 17
+# Indices in options: whether bounces are limited by kind, the four limits from LIMITS on, clamping, a
+# transparent film, and whether any triangle or light is hidden from some kind of ray.
+LIMITS_ON, LIMITS, CLAMPING, TRANSPARENT, ANY_HIDDEN = 11, 12, 16, 17, 18
 
 
 @leaf(inline=False)
@@ -115,19 +116,26 @@ def transparent_left1(options, counts):
 
 
 @leaf(inline=False)
-def first_hit1(scene, scratch, material_ids, textures, epsilon, ox, oy, oz, dx, dy, dz, t_max, passes):
-    """The nearest hit along the ray that no cut-out masks away, passing at most `passes` masked parts: (t, prim,
-    bu, bv, intersection rays cast, whether the hit is a masked part the ray could not pass). Only scenes with
-    cut-outs call it: the others call Embree directly (and `occluded` for shadows)."""
+def first_hit1(scene, scratch, material_ids, textures, visibility, seen_by, epsilon, ox, oy, oz, dx, dy, dz, t_max,
+               passes):
+    """The nearest hit along the ray that no cut-out masks away and whose triangle rays of kind `seen_by` (a
+    SEEN_BY_* bit) see, passing at most `passes` masked parts: (t, prim, bu, bv, intersection rays cast, masked
+    parts passed, whether the hit is a masked part the ray could not pass). Only scenes with cut-outs or hidden
+    triangles call it: the others call Embree directly (and `occluded` for shadows)."""
     t_min = 0.0
     cast = 0
+    passed = 0
     while True:
         t, prim, bu, bv = intersect(scene, scratch, ox, oy, oz, dx, dy, dz, t_min, t_max)
         cast += 1
+        if prim >= 0 and not visibility[prim] & seen_by:
+            t_min = t + epsilon  # not there for this kind of ray: no transparent pass either
+            continue
         if prim < 0 or not cut_away1(material_ids, textures, prim, bu, bv):
-            return t, prim, bu, bv, cast, False
-        if cast > passes:
-            return t, prim, bu, bv, cast, True
+            return t, prim, bu, bv, cast, passed, False
+        if passed >= passes:
+            return t, prim, bu, bv, cast, passed, True
+        passed += 1
         t_min = t + epsilon
 
 
@@ -152,23 +160,28 @@ def facing_normal1(face_normals, vertex_normals, smooth, prim, bu, bv, dx, dy, d
 
 
 @leaf(inline=False)
-def shadow_transmittance1(scene, scratch, face_normals, vertex_normals, smooth, material_ids, materials, textures,
-                          any_cutout, epsilon, ox, oy, oz, dx, dy, dz, t_max, passes):
-    """What of a light sample's radiance reaches o along d: (r, g, b, intersection rays cast). Cut-away parts of
-    cut-outs let it all through, the sheets of thin glass each their transmittance (at the cosine the path would
-    see, with the shading normal the kernel's surface uses; a normal map is not read), anything else nothing; more
-    than `passes` of them (the path's transparent bounces left) block it."""
+def shadow_transmittance1(scene, scratch, face_normals, vertex_normals, smooth, material_ids, visibility, materials,
+                          textures, any_cutout, epsilon, ox, oy, oz, dx, dy, dz, t_max, passes):
+    """What of a light sample's radiance reaches o along d: (r, g, b, intersection rays cast). Triangles hidden
+    from shadow rays are not there; cut-away parts of cut-outs let it all through, the sheets of thin glass each
+    their transmittance (at the cosine the path would see, with the shading normal the kernel's surface uses; a
+    normal map is not read), anything else nothing; more than `passes` of them (the path's transparent bounces
+    left) block it."""
     tr, tg, tb = 1.0, 1.0, 1.0
     t_min = 0.0
     cast = 0
+    passed = 0
     while True:
         t, prim, bu, bv = intersect(scene, scratch, ox, oy, oz, dx, dy, dz, t_min, t_max)
         cast += 1
         if prim < 0:
             return tr, tg, tb, cast
-        if cast > passes:
-            return 0.0, 0.0, 0.0, cast
         t_min = t + epsilon
+        if not visibility[prim] & SEEN_BY_SHADOW:
+            continue
+        if passed >= passes:
+            return 0.0, 0.0, 0.0, cast
+        passed += 1
         if any_cutout and cut_away1(material_ids, textures, prim, bu, bv):
             continue
         m = material_ids[prim]
@@ -187,16 +200,17 @@ def shadow_transmittance1(scene, scratch, face_normals, vertex_normals, smooth, 
 
 
 @njit
-def trace_unit(scene, scratch, corners, face_normals, vertex_normals, smooth, material_ids, materials,
+def trace_unit(scene, scratch, corners, face_normals, vertex_normals, smooth, material_ids, visibility, materials,
                textures, lights, light_count, light_cdf, area_count, infinite_count, mesh_pmf, environment,
                mesh_slot_of, mesh_corners, mesh_table, mesh_cdf,
                camera, options, clamps, epsilon, x0, y0, x1, y1, s0, s1, even, odd, albedo_sums, normal_sums,
                alpha_sums):
     """Traces the unit's paths into the per-pixel sums `even` and `odd` (of even and odd sample indices) and, when
     options asks for features, the first hit's albedo and normal into their sums, and with a transparent film each
-    sample's alpha into `alpha_sums`. `textures`: the scene's `KernelTextures`. `options`: width, seed, frame,
-    sampler, max_depth, strategy, features, any_specular, samples_lights, any_cutout, any_sheet, limits, the diffuse,
-    glossy, transmission and transparent bounce limits, clamping, transparent. `clamps`: the direct and indirect
+    sample's alpha into `alpha_sums`. `visibility`: each triangle's SEEN_BY_* bits. `textures`: the scene's
+    `KernelTextures`. `options`: width, seed, frame, sampler, max_depth, strategy, features, any_specular,
+    samples_lights, any_cutout, any_sheet, limits, the diffuse, glossy, transmission and transparent bounce limits,
+    clamping, transparent, any_hidden. `clamps`: the direct and indirect
     clamp. Returns (intersection rays, shadow rays, paths whose radiance was not finite and was dropped)."""
     width, seed, frame, sampler, max_depth, strategy = options[0], options[1], options[2], options[3], options[4], \
         options[5]
@@ -234,6 +248,7 @@ def trace_unit(scene, scratch, corners, face_normals, vertex_normals, smooth, ma
                 lr, lg, lb = 0.0, 0.0, 0.0
                 ar, ag, ab, nx_, ny_, nz_ = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
                 bsdf_pdf = 0.0  # 0 marks camera rays: what they hit is counted without MIS
+                seen_by = SEEN_BY_CAMERA  # the kind of ray, for ray visibility: the last bounce's (or the camera)
                 depth = 0
                 vertex = 0  # depth, and the sheets crossed
                 travelled = 0.0
@@ -244,13 +259,14 @@ def trace_unit(scene, scratch, corners, face_normals, vertex_normals, smooth, ma
                 bx, by, bz, carried = ox, oy, oz, 0.0
                 while True:
                     spent = False  # a masked part of a cut-out that the path had no transparent bounce left for
-                    if any_cutout:
+                    if any_cutout or options[ANY_HIDDEN]:
                         passes = transparent_left1(options, counts)
-                        t, prim, bu, bv, cast, spent = first_hit1(scene, scratch, material_ids, textures, epsilon,
-                                                                  ox, oy, oz, dx, dy, dz, t_max, passes)
+                        t, prim, bu, bv, cast, passed, spent = first_hit1(
+                            scene, scratch, material_ids, textures, visibility, seen_by, epsilon, ox, oy, oz, dx, dy,
+                            dz, t_max, passes)
                         rays += cast
                         if options[LIMITS_ON]:
-                            counts[TRANSPARENT_BOUNCE] += cast - 1
+                            counts[TRANSPARENT_BOUNCE] += passed
                     else:
                         t, prim, bu, bv = intersect(scene, scratch, ox, oy, oz, dx, dy, dz, 0.0, t_max)
                         rays += 1
@@ -259,7 +275,7 @@ def trace_unit(scene, scratch, corners, face_normals, vertex_normals, smooth, ma
                     # sample find.)
                     for j in range(area_count):
                         t_light = light_set.intersect1(lights, j, ox, oy, oz, dx, dy, dz)
-                        if t_light < t:
+                        if t_light < t and np.int64(lights[j, VISIBILITY]) & seen_by:
                             er, eg, eb = light_set.emitted1(lights, j, ox, oy, oz)
                             w = emission_weight(strategy, bsdf_pdf, lights[j, PMF] * light_set.pdf_hit1(
                                 lights, j, bx, by, bz, dx, dy, dz, carried + t_light))
@@ -272,7 +288,8 @@ def trace_unit(scene, scratch, corners, face_normals, vertex_normals, smooth, ma
                             sums[6] += 1.0
                         else:
                             for j in range(area_count, area_count + infinite_count):
-                                if light_set.seen1(lights, j, dx, dy, dz):
+                                if light_set.seen1(lights, j, dx, dy, dz) and \
+                                        np.int64(lights[j, VISIBILITY]) & seen_by:
                                     w = emission_weight(strategy, bsdf_pdf, lights[j, PMF] * light_set.pdf_direction1(
                                         lights, j, environment, dx, dy, dz))
                                     er, eg, eb = light_set.radiance_at_infinity1(lights, j, environment, dx, dy, dz)
@@ -380,12 +397,13 @@ def trace_unit(scene, scratch, corners, face_normals, vertex_normals, smooth, ma
                                 shadow_rays += 1
                                 if occluded(scene, scratch, sox, soy, soz, wx, wy, wz, 0.0, shadow_max):
                                     vr = vg = vb = 0.0
-                                    if any_cutout or any_sheet:
-                                        # Something is in the way: a cut-away part or a sheet lets light by.
+                                    if any_cutout or any_sheet or options[ANY_HIDDEN]:
+                                        # Something is in the way: a cut-away part, a sheet or a triangle hidden
+                                        # from shadows lets light by.
                                         vr, vg, vb, cast = shadow_transmittance1(
                                             scene, scratch, face_normals, vertex_normals, smooth, material_ids,
-                                            materials, textures, any_cutout, epsilon, sox, soy, soz, wx, wy, wz,
-                                            shadow_max, transparent_left1(options, counts))
+                                            visibility, materials, textures, any_cutout, epsilon, sox, soy, soz, wx,
+                                            wy, wz, shadow_max, transparent_left1(options, counts))
                                         shadow_rays += cast
                                 if max(vr, max(vg, vb)) > 0.0:
                                     weight = 1.0
@@ -441,11 +459,13 @@ def trace_unit(scene, scratch, corners, face_normals, vertex_normals, smooth, ma
                         qx, qy, qz = px - gx * epsilon, py - gy * epsilon, pz - gz * epsilon
                     depth += 1
                     vertex += 1
-                    if options[LIMITS_ON]:
+                    if options[LIMITS_ON] or options[ANY_HIDDEN]:
                         kind = surface.bounce_kind1(mt, mi, u_lobe, wiz)
-                        counts[kind] += 1
-                        if counts[kind] > options[LIMITS + kind]:
-                            counts[ENDED] = 1
+                        seen_by = SEEN_BY_CAMERA << (1 + kind)  # SEEN_BY_DIFFUSE, _GLOSSY or _TRANSMISSION
+                        if options[LIMITS_ON]:
+                            counts[kind] += 1
+                            if counts[kind] > options[LIMITS + kind]:
+                                counts[ENDED] = 1
 
                     # ---- Russian roulette ----
                     if depth >= RR_DEPTH:

@@ -10,7 +10,7 @@ from typing import Callable
 
 import numpy as np
 
-from ..scene.scene_data import Camera, SceneData
+from ..scene.scene_data import SEEN_BY_ALL, Camera, SceneData
 from . import kernel, kernel_files, rng, shading
 from .bsdfs import surface
 from .camera import CameraRays
@@ -70,6 +70,9 @@ class PathTracer:
             self.geometry = Geometry(scene)
         self.materials = surface.material_table(scene)
         self.material_ids = np.ascontiguousarray(scene.material_ids, np.int64)
+        self.visibility = np.full(len(self.material_ids), SEEN_BY_ALL, np.uint8) if scene.ray_visibility is None \
+            else np.ascontiguousarray(scene.ray_visibility, np.uint8)
+        any_hidden = scene.ray_visibility is not None or scene.light_visibility is not None
         self.textures = shading.kernel_textures(scene, self.geometry.triangles, len(self.materials))
         # Offsets that keep secondary rays off their own surface: a fixed fraction of the scene's size, and
         # enough float32 steps for points far from the origin, so a scene renders the same at any scale or place.
@@ -93,8 +96,8 @@ class PathTracer:
                                  STRATEGIES[strategy], settings.features, any_specular,
                                  bool(self.lights) and strategy != "bsdf", any_cutout, any_sheet,
                                  _limits_bind(settings, any_cutout or any_sheet), *bounce_limits,
-                                 settings.clamp_direct > 0 or settings.clamp_indirect > 0, settings.film_transparent],
-                                np.int64)
+                                 settings.clamp_direct > 0 or settings.clamp_indirect > 0, settings.film_transparent,
+                                 any_hidden], np.int64)
         self.clamps = frozen(np.array([settings.clamp_direct, settings.clamp_indirect]), np.float64)
         self.scratch = ray_scratch()
         self.kernel_inputs = self._kernel_inputs()
@@ -115,7 +118,8 @@ class PathTracer:
             table=frozen(t.table, np.int64), row=t.row)  # the row is the kernel's scratch: writable
         return (np.int64(g.embree.handle), self.scratch, frozen(g.corners, np.float64),
                 frozen(g.face_normals, np.float64), frozen(g.vertex_normals, np.float64), frozen(g.smooth, np.bool_),
-                frozen(self.material_ids, np.int64), frozen(self.materials, np.float64), textures,
+                frozen(self.material_ids, np.int64), frozen(self.visibility, np.uint8),
+                frozen(self.materials, np.float64), textures,
                 frozen(lights.table, np.float64), np.int64(lights.count), frozen(lights.cdf, np.float64),
                 np.int64(lights.area_count), np.int64(lights.infinite_count), np.float64(lights.mesh_pmf),
                 frozen(lights.environment, np.float64), frozen(mesh.slot_of, np.int64),

@@ -13,6 +13,12 @@ import numpy as np
 # UsdLux light kinds, in the order of `SceneData.light_kind`.
 RECT, DISK, SPHERE, DISTANT, DOME = range(5)
 LIGHT_KIND_NAMES = ("RectLight", "DiskLight", "SphereLight", "DistantLight", "DomeLight")
+# Ray visibility, Blender's Object > Visibility > Ray Visibility as Cycles applies it (its PATH_RAY_* flags): the
+# kinds of ray that see a triangle or a light, one bit each, in the order of RAY_KINDS (the stage's
+# `troupe:visibility:<kind>` attributes). A diffuse, glossy or transmission ray is one a bounce of that kind sent.
+SEEN_BY_CAMERA, SEEN_BY_DIFFUSE, SEEN_BY_GLOSSY, SEEN_BY_TRANSMISSION, SEEN_BY_SHADOW = 1, 2, 4, 8, 16
+SEEN_BY_ALL = 31
+RAY_KINDS = ("camera", "diffuse", "glossy", "transmission", "shadow")
 
 
 @dataclass
@@ -84,6 +90,10 @@ class SceneData:
     texture_table: np.ndarray | None = None
     material_textures: np.ndarray | None = None
     opacity_threshold: np.ndarray | None = None
+    # Ray visibility (SEEN_BY_* bits; None: every ray sees everything): per triangle (T,) uint8, and per light
+    # (L,) uint8, of which only SEEN_BY_CAMERA may be off (the loader warns about the other kinds on lights).
+    ray_visibility: np.ndarray | None = None
+    light_visibility: np.ndarray | None = None
     meters_per_unit: float = 0.01
     up_axis: str = "Y"
     material_names: list[str] = field(default_factory=list)

@@ -37,6 +37,13 @@ one is):
   `to_world` is made orthonormal. Resolution: the RenderSettings' authored resolution, else 640 wide at the
   aperture's aspect.
 * Invisible prims and the guide and proxy purposes are skipped. Other unsupported prims give one warning each.
+* Ray visibility (Blender's Object > Visibility > Ray Visibility, which the add-on exports): a bool attribute
+  `troupe:visibility:<kind>`, kind camera, diffuse, glossy, transmission or shadow, authored false on a prim hides
+  the prim and everything below it from that kind of ray (Cycles' meaning: a camera-invisible object is not seen
+  by the camera but is still seen in reflections, casts shadows and lights the scene; a shadow-invisible one casts
+  none). Unauthored, every ray sees it. On a light only camera is applied, and on an emitting mesh only camera and
+  shadow; the other kinds there give a warning each (excluding a light from one kind of bounce would need the
+  BSDF's lobes evaluated apart).
 
 Errors that would make an image wrong rather than merely incomplete (out-of-range indices, a named camera that is
 not one, nothing to render) raise `SceneError`, which names the file and the prim.
@@ -51,7 +58,8 @@ import numpy as np
 from pxr import Sdf, Usd, UsdGeom, UsdLux, UsdRender, UsdShade
 
 from . import texture_bindings as layout
-from .scene_data import DISK, DISTANT, DOME, RECT, SPHERE, Camera, SceneData
+from .scene_data import DISK, DISTANT, DOME, RAY_KINDS, RECT, SEEN_BY_ALL, SEEN_BY_CAMERA, SEEN_BY_SHADOW, SPHERE, \
+    Camera, SceneData
 from .usd_textures import StageTextures, texture_source
 
 log = logging.getLogger(__name__)
@@ -144,9 +152,11 @@ class _StageReader:
         self.material_rows: dict[object, int | None] = {}  # None: a material that is not a UsdPreviewSurface
         self.tri_chunks, self.normal_chunks, self.material_chunks, self.sided_chunks = [], [], [], []
         self.st_chunks: list[np.ndarray | None] = []  # per mesh chunk: its triangles' st, None where none is read
+        self.visibility_chunks: list[np.ndarray] = []  # per mesh chunk: its triangles' SEEN_BY_* bits
         self.textures = StageTextures(self.warn, self.time)
         self.cut_away: set[int] = set()  # material rows a cut-out masks away entirely
         self.lights: list[tuple[int, np.ndarray, np.ndarray, tuple[float, float]]] = []
+        self.light_visibility: list[int] = []
         self.cones: list[tuple[float, float]] = []
         self.environment: tuple[np.ndarray, np.ndarray] | None = None  # a textured dome's map and rotation
         self.cameras: list[Usd.Prim] = []
@@ -195,6 +205,18 @@ class _StageReader:
         if imageable.GetVisibilityAttr().Get(self.time) == UsdGeom.Tokens.invisible:
             return True
         return imageable.GetPurposeAttr().Get(self.time) in (UsdGeom.Tokens.guide, UsdGeom.Tokens.proxy)
+
+    def _ray_visibility(self, prim: Usd.Prim) -> int:
+        """The SEEN_BY_* bits of a prim: a kind is off where the prim or an ancestor authors
+        troupe:visibility:<kind> false."""
+        seen = SEEN_BY_ALL
+        while prim and not prim.IsPseudoRoot():
+            for bit, kind in enumerate(RAY_KINDS):
+                attribute = prim.GetAttribute(f"troupe:visibility:{kind}")
+                if attribute and attribute.Get(self.time) is False:
+                    seen &= ~(1 << bit)
+            prim = prim.GetParent()
+        return seen
 
     def _world(self, prim: Usd.Prim) -> np.ndarray:
         """Local-to-world as a row-vector matrix (USD's convention: p_world = [p, 1] @ M)."""
@@ -249,11 +271,26 @@ class _StageReader:
         self.normal_chunks.append(shading.astype(np.float32))
         self.material_chunks.append(np.tile(tri_material, len(world))[keep])
         self.sided_chunks.append(np.full(len(tris32), geometry.double_sided))
+        self.visibility_chunks.append(np.full(len(tris32), self._mesh_visibility(prim, label, tri_material), np.uint8))
         if st is not None:
             st = np.repeat(st[None], len(world), axis=0)
             st[mirrored] = st[mirrored][:, :, ::-1]
             st = st.reshape(-1, 3, 2)[keep]
         self.st_chunks.append(st)
+
+    def _mesh_visibility(self, prim: Usd.Prim, label: str, tri_material: np.ndarray) -> int:
+        """A mesh's SEEN_BY_* bits; an emitting mesh keeps diffuse, glossy and transmission (see the module doc)."""
+        seen = self._ray_visibility(prim)
+        kept = SEEN_BY_ALL & ~(SEEN_BY_CAMERA | SEEN_BY_SHADOW)
+        if seen & kept != kept and any(self._emits(m) for m in np.unique(tri_material)):
+            self.warn(f"{label}: an emitting mesh is hidden from {_ray_kinds(kept & ~seen)} rays; only its camera "
+                      "and shadow visibility are applied, so those rays still see it")
+            seen |= kept
+        return seen
+
+    def _emits(self, row: int) -> bool:
+        return max(_rgb(self.materials[row]["emissiveColor"])) > 0.0 or \
+            layout.EMISSION in self.textures.bindings.get(row, {})
 
     def _texcoords(self, prim: Usd.Prim, geometry: _MeshGeometry, tri_material: np.ndarray) -> np.ndarray | None:
         """(T, 3, 2) st of the mesh's triangles from the primvar its textured materials read; None when no
@@ -621,6 +658,11 @@ class _StageReader:
             return
         self.lights.append((kind, rigid, radiance, size))
         self.cones.append(cone)
+        seen = self._ray_visibility(prim)
+        if seen | SEEN_BY_CAMERA != SEEN_BY_ALL:
+            self.warn(f"{path}: a light hidden from {_ray_kinds(SEEN_BY_ALL & ~(seen | SEEN_BY_CAMERA))} rays is "
+                      "not supported; only its camera visibility is applied")
+        self.light_visibility.append(seen | (SEEN_BY_ALL & ~SEEN_BY_CAMERA))
 
     def _environment_of(self, prim: Usd.Prim, rigid) -> bool:
         """Read a DomeLight's lat-long texture as the scene's environment map; False if it shows none (no texture,
@@ -815,6 +857,8 @@ class _StageReader:
         material_ids = (np.concatenate(self.material_chunks).astype(np.int32) if self.material_chunks
                         else np.zeros(0, np.int32))
         double_sided = np.concatenate(self.sided_chunks) if self.sided_chunks else np.zeros(0, bool)
+        ray_visibility = np.concatenate(self.visibility_chunks) if self.visibility_chunks else np.zeros(0, np.uint8)
+        light_visibility = np.array(self.light_visibility, np.uint8)
         rows = self.materials
         base = np.array([_rgb(m["diffuseColor"]) for m in rows], np.float32).reshape(-1, 3)
         emission = np.array([_rgb(m["emissiveColor"]) for m in rows], np.float32).reshape(-1, 3)
@@ -844,6 +888,8 @@ class _StageReader:
                                       .reshape(-1, 3), 1.0) if glass else None,
             thin_walled=np.array([bool(m["troupe:thinWalled"]) for m in rows], bool) if glass else None,
             opacity_threshold=threshold if (threshold > 0).any() else None,
+            ray_visibility=ray_visibility if (ray_visibility != SEEN_BY_ALL).any() else None,
+            light_visibility=light_visibility if (light_visibility != SEEN_BY_ALL).any() else None,
             **textures,
             light_kind=np.array([k for k, *_ in self.lights], np.int32),
             light_to_world=np.array([m.T for _, m, *_ in self.lights], np.float64).reshape(-1, 4, 4),
@@ -886,6 +932,10 @@ def _surface_source(material: UsdShade.Material, context: str):
         return material.ComputeSurfaceSource(context)[0]
     except TypeError:  # Boost.Python.ArgumentError
         return material.ComputeSurfaceSource([context])[0]
+
+
+def _ray_kinds(bits: int) -> str:
+    return ", ".join(kind for bit, kind in enumerate(RAY_KINDS) if bits & (1 << bit))
 
 
 def _vec(values) -> str:

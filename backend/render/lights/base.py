@@ -10,14 +10,16 @@ from dataclasses import dataclass
 import numpy as np
 
 from ...scene.scene_data import DISK, DISTANT, DOME, RECT, SPHERE  # noqa: F401  (the kinds, re-exported)
+from ...scene.scene_data import SEEN_BY_ALL
 
 MESH = 5  # the emissive triangles, one entry of the light set
 # Columns of a light row. AXIS is the emitting normal of a rect or disk (its local −Z), a sphere light's cone axis
 # (−Z) and the direction a distant light is seen along (+Z); SIZE_A/SIZE_B are the rect's half width and height,
-# the disk's or sphere's radius, or the distant light's cos of its half angle.
+# the disk's or sphere's radius, or the distant light's cos of its half angle. VISIBILITY holds the SEEN_BY_* bits
+# of the rays that see the light where they pass through it (scene_data).
 KIND, CENTER, AXIS_X, AXIS_Y, AXIS, RADIANCE = 0, 1, 4, 7, 10, 13
-SIZE_A, SIZE_B, AREA, COS_CONE, SOFTNESS, PMF, CDF_BELOW, DELTA = 16, 17, 18, 19, 20, 21, 22, 23
-ROW = 24
+SIZE_A, SIZE_B, AREA, COS_CONE, SOFTNESS, PMF, CDF_BELOW, DELTA, VISIBILITY = 16, 17, 18, 19, 20, 21, 22, 23, 24
+ROW = 25
 
 
 @dataclass
@@ -44,6 +46,7 @@ def new_row(kind: int, to_world: np.ndarray, radiance: np.ndarray) -> np.ndarray
     row[AXIS:AXIS + 3] = -z
     row[RADIANCE:RADIANCE + 3] = radiance
     row[COS_CONE] = -1.0
+    row[VISIBILITY] = SEEN_BY_ALL
     return row
 
 

@@ -14,7 +14,8 @@ from ...scene.scene_data import SceneData
 from ..jit import leaf, njit
 from ..sampling import sample_discrete
 from . import disk, distant, dome, emissive_mesh, planar, rect, sphere
-from .base import CDF_BELOW, DELTA, DISK, DISTANT, DOME, KIND, MESH, PMF, RADIANCE, RECT, ROW, SPHERE, LightSample
+from .base import CDF_BELOW, DELTA, DISK, DISTANT, DOME, KIND, MESH, PMF, RADIANCE, RECT, ROW, SEEN_BY_ALL, SPHERE, \
+    VISIBILITY, LightSample
 from .environment import EnvironmentMap
 
 
@@ -79,9 +80,11 @@ class LightSet:
     def __init__(self, scene: SceneData, scene_radius: float):
         area, infinite, point = [], [], []
         cones = scene.light_cone if scene.light_cone is not None else np.tile([-1.0, 0.0], (len(scene.light_kind), 1))
+        seen = scene.light_visibility if scene.light_visibility is not None else \
+            np.full(len(scene.light_kind), SEEN_BY_ALL)
         self.environment = dome.NO_ENVIRONMENT
-        for kind, to_world, radiance, size, cone in zip(scene.light_kind, scene.light_to_world, scene.light_radiance,
-                                                        scene.light_size, cones):
+        for kind, to_world, radiance, size, cone, seen_by in zip(scene.light_kind, scene.light_to_world,
+                                                                 scene.light_radiance, scene.light_size, cones, seen):
             if kind == DOME and size[0] > 0:  # the dome that shows the scene's environment map
                 environment_map = EnvironmentMap(scene.light_environment * radiance.astype(np.float64),
                                                  scene.light_environment_to_world)
@@ -89,6 +92,7 @@ class LightSet:
                 light = Light(*dome.textured_row(environment_map, scene_radius), self.environment)
             else:
                 light = Light.of(int(kind), to_world, radiance, size, cone, scene_radius)
+            light.row[VISIBILITY] = seen_by
             if kind in (DISTANT, DOME):
                 infinite.append(light)
             elif light.is_delta:
