@@ -184,8 +184,6 @@ def _render(args) -> int:
         scene = load_usd(path, camera=args.camera)
     except SceneError as err:
         raise UsageError(str(err)) from None
-    for warning in scene.warnings:
-        logging.getLogger("troupe").warning("%s", warning)
     width, height = args.resolution or tuple(scene.camera.resolution)
     settings = RenderSettings(width, height, spp=args.spp, max_depth=args.max_depth, seed=args.seed,
                               sampler=args.sampler, features=args.passes or args.denoise,

@@ -42,6 +42,11 @@ def add_quad(stage, path, size=1.0) -> UsdGeom.Mesh:
     return add_mesh(stage, path, [(0, 0, 0), (s, 0, 0), (s, s, 0), (0, s, 0)], [4], [0, 1, 2, 3])
 
 
+def own_warnings(scene: SceneData) -> list[str]:
+    """The scene's warnings but the one that a stage without lights gets (a default light, test_default_light)."""
+    return [w for w in scene.warnings if not w.startswith("no lights in the stage")]
+
+
 def load(stage: Usd.Stage) -> SceneData:
     stage.GetRootLayer().Save()
     return load_usd(stage.GetRootLayer().realPath)
@@ -288,7 +293,7 @@ def test_unbound_meshes_use_display_color_or_default_grey(tmp_path):
     scene = load(stage)
     colors = scene.base_color[scene.material_ids]
     assert np.allclose(colors[:2], 0.18) and np.allclose(colors[2:], [0.1, 0.2, 0.3])
-    assert scene.warnings == []
+    assert own_warnings(scene) == []
 
 
 def test_unsupported_shading_gives_one_warning_each_by_name(tmp_path):
@@ -309,8 +314,8 @@ def test_unsupported_shading_gives_one_warning_each_by_name(tmp_path):
     add_quad(stage, "/W/C").GetPrim()  # a second user of Glassy must not repeat its warnings
     UsdShade.MaterialBindingAPI.Apply(stage.GetPrimAtPath("/W/C")).Bind(material)
     scene = load(stage)
-    assert len(scene.warnings) == 3, scene.warnings
-    text = "\n".join(scene.warnings)
+    assert len(own_warnings(scene)) == 3, scene.warnings
+    text = "\n".join(own_warnings(scene))
     for expected in ("Glassy: /W/Looks/Glassy/Tex has no file", "Glassy: clearcoat",
                      "/W/Looks/Other: shader /W/Looks/Other/S"):
         assert expected in text

@@ -29,6 +29,8 @@ one is):
   irradiance normal to it: intensity itself when normalized (or at angle 0), else what a surface facing it receives
   from a disk of that radiance, pi sin^2(angle/2) x radiance; its size is the half angle in radians. A DomeLight
   stores its constant radiance; a texture file is warned about and its colour used.
+  A stage with no light prim and nothing emitting is lit as usdview shows it, by a light from the camera (a distant
+  light along the view, irradiance pi: a white surface facing the camera shows white), with a warning.
 * Camera: the one the caller names (`camera=`, `troupe render --camera PRIM`), else the stage's render settings
   camera, else the first UsdGeom.Camera, else (with a warning) a free camera that frames the stage's bounds as
   usdview does when it opens a stage without a camera (`_StageReader._free_camera`). Focal length and apertures
@@ -157,6 +159,7 @@ class _StageReader:
         self.cut_away: set[int] = set()  # material rows a cut-out masks away entirely
         self.lights: list[tuple[int, np.ndarray, np.ndarray, tuple[float, float]]] = []
         self.light_visibility: list[int] = []
+        self.any_light_prim = False  # a UsdLux light anywhere, rendered or not: then usdview adds no light either
         self.cones: list[tuple[float, float]] = []
         self.environment: tuple[np.ndarray, np.ndarray] | None = None  # a textured dome's map and rotation
         self.cameras: list[Usd.Prim] = []
@@ -165,7 +168,7 @@ class _StageReader:
 
     def warn(self, message: str) -> None:
         self.warnings.append(message)
-        log.warning("%s: %s", self.name, message)
+        log.warning("%s: %s", self.name, message)  # how `troupe render` says it: once, naming the file
 
     # --- traversal ---------------------------------------------------------------------------------------------
     def read(self) -> SceneData:
@@ -177,6 +180,7 @@ class _StageReader:
             if type_name in _PRUNED_TYPES or self._hidden(prim):
                 it.PruneChildren()
                 continue
+            self.any_light_prim = self.any_light_prim or prim.HasAPI(UsdLux.LightAPI)
             if type_name == "Mesh":
                 if prim.HasAPI(UsdLux.LightAPI):
                     self.warn(f"{prim.GetPath()}: LightAPI on a Mesh (a geometry light) is not supported; its "
@@ -847,15 +851,28 @@ class _StageReader:
             focus_distance=distance, resolution=self._resolution(settings, aspect),
         )
 
+    def _add_camera_light(self, camera: Camera) -> None:
+        """usdview's default lighting for a stage with no light at all: a light from the camera (Storm's camera
+        light), here a distant light along the view whose irradiance π shows a white surface facing the camera
+        white, as usdview's does."""
+        rigid = np.array(camera.to_world, np.float64).T  # a row-vector matrix: the light emits along its −Z
+        self.lights.append((DISTANT, rigid, np.full(3, math.pi), (0.0, 0.0)))
+        self.cones.append((-1.0, 0.0))
+        self.light_visibility.append(SEEN_BY_ALL)
+        self.warn("no lights in the stage and nothing emits: lit by a default light from the camera, as usdview's "
+                  "camera light (a distant light along the view; a white surface facing the camera shows white)")
+
     # --- output --------------------------------------------------------------------------------------------------
     def _assemble(self) -> SceneData:
         camera = self._camera()
         triangles = np.concatenate(self.tri_chunks) if self.tri_chunks else np.zeros((0, 3, 3), np.float32)
         if len(triangles) == 0 and not self.lights:
             raise SceneError(f"{self.name}: the scene has no triangles and no lights")
-        normals = np.concatenate(self.normal_chunks) if self.normal_chunks else np.zeros((0, 3, 3), np.float32)
         material_ids = (np.concatenate(self.material_chunks).astype(np.int32) if self.material_chunks
                         else np.zeros(0, np.int32))
+        if not self.any_light_prim and not any(self._emits(row) for row in np.unique(material_ids)):
+            self._add_camera_light(camera)
+        normals = np.concatenate(self.normal_chunks) if self.normal_chunks else np.zeros((0, 3, 3), np.float32)
         double_sided = np.concatenate(self.sided_chunks) if self.sided_chunks else np.zeros(0, bool)
         ray_visibility = np.concatenate(self.visibility_chunks) if self.visibility_chunks else np.zeros(0, np.uint8)
         light_visibility = np.array(self.light_visibility, np.uint8)
