@@ -16,7 +16,8 @@ Units follow Cycles, so that a scene renders equally bright in Troupe and in Cyc
 Ray visibility (Object › Visibility › Ray Visibility, and the world's) travels as `troupe:visibility:<kind>` bool
 attributes, kind camera, diffuse, glossy, transmission or shadow, authored false on an object's instance prim,
 a light's prim or the environment's DomeLight for each kind that is off (the loader's module doc gives their
-meaning); a light's Cast Shadow off is warned about.
+meaning); a light's Cast Shadow off is warned about. `/World` says `troupe:defaultLight = false`: a scene without
+lights is black in Cycles, not lit from the camera as the loader lights other such stages.
 """
 from __future__ import annotations
 
@@ -768,6 +769,7 @@ class _StageWriter:
         UsdGeom.SetStageUpAxis(self.stage, UsdGeom.Tokens.z)
         world = UsdGeom.Xform.Define(self.stage, WORLD)
         self.stage.SetDefaultPrim(world.GetPrim())
+        world.GetPrim().CreateAttribute("troupe:defaultLight", Sdf.ValueTypeNames.Bool).Set(False)
         for path in (LOOKS, OBJECTS, LIGHTS):
             UsdGeom.Scope.Define(self.stage, path)
         # A class prim: composed into each instance by reference, never rendered itself.

@@ -60,6 +60,8 @@ def test_the_export_marks_what_the_camera_does_not_see():
     assert not red.GetAttribute(attribute("shadow")).IsValid()  # only what is off is authored
     assert white.GetAttribute(attribute("shadow")).Get() is False
     assert bulb.GetAttribute(attribute("camera")).Get() is False
+    # A Blender scene without lights is black in Cycles: the stage asks for no default light.
+    assert stage.GetDefaultPrim().GetAttribute("troupe:defaultLight").Get() is False
 
 
 @pytest.mark.slow

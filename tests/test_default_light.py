@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from pxr import Gf, UsdGeom, UsdShade
+from pxr import Gf, Sdf, UsdGeom, UsdShade
 
 from test_usd_loader import add_mesh, load, new_stage, preview_material
 from troupe.backend.frame.image_io import read_exr
@@ -56,6 +56,11 @@ def test_the_default_light_is_a_distant_light_along_the_view_and_only_where_noth
     light_z = scene.light_to_world[0][:3, 2]  # a distant light emits along its −Z, as the camera looks
     assert light_z == pytest.approx(scene.camera.to_world[:3, 2])
     assert any(DEFAULT_LIGHT in w for w in scene.warnings)
+    (tmp_path / "dark").mkdir()
+    dark = unlit_stage(tmp_path / "dark")  # a stage that asks for none, as Blender's, whose Cycles renders it black
+    dark.SetDefaultPrim(dark.GetPrimAtPath("/W"))
+    dark.GetPrimAtPath("/W").CreateAttribute("troupe:defaultLight", Sdf.ValueTypeNames.Bool).Set(False)
+    assert len(load(dark).light_kind) == 0
     (tmp_path / "glowing").mkdir()
     glowing = load(unlit_stage(tmp_path / "glowing", emissive=True))  # an emitting surface lights the stage
     assert len(glowing.light_kind) == 0 and not any(DEFAULT_LIGHT in w for w in glowing.warnings)

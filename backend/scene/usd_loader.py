@@ -30,7 +30,8 @@ one is):
   from a disk of that radiance, pi sin^2(angle/2) x radiance; its size is the half angle in radians. A DomeLight
   stores its constant radiance; a texture file is warned about and its colour used.
   A stage with no light prim and nothing emitting is lit as usdview shows it, by a light from the camera (a distant
-  light along the view, irradiance pi: a white surface facing the camera shows white), with a warning.
+  light along the view, irradiance pi: a white surface facing the camera shows white), with a warning; unless its
+  default prim says `troupe:defaultLight = false` (the Blender add-on's stages: Cycles renders such a scene black).
 * Camera: the one the caller names (`camera=`, `troupe render --camera PRIM`), else the stage's render settings
   camera, else the first UsdGeom.Camera, else (with a warning) a free camera that frames the stage's bounds as
   usdview does when it opens a stage without a camera (`_StageReader._free_camera`). Focal length and apertures
@@ -851,6 +852,11 @@ class _StageReader:
             focus_distance=distance, resolution=self._resolution(settings, aspect),
         )
 
+    def _default_light_allowed(self) -> bool:
+        default = self.stage.GetDefaultPrim()
+        attribute = default.GetAttribute("troupe:defaultLight") if default else None
+        return not (attribute and attribute.Get(self.time) is False)
+
     def _add_camera_light(self, camera: Camera) -> None:
         """usdview's default lighting for a stage with no light at all: a light from the camera (Storm's camera
         light), here a distant light along the view whose irradiance π shows a white surface facing the camera
@@ -870,7 +876,8 @@ class _StageReader:
             raise SceneError(f"{self.name}: the scene has no triangles and no lights")
         material_ids = (np.concatenate(self.material_chunks).astype(np.int32) if self.material_chunks
                         else np.zeros(0, np.int32))
-        if not self.any_light_prim and not any(self._emits(row) for row in np.unique(material_ids)):
+        if not self.any_light_prim and self._default_light_allowed() and \
+                not any(self._emits(row) for row in np.unique(material_ids)):
             self._add_camera_light(camera)
         normals = np.concatenate(self.normal_chunks) if self.normal_chunks else np.zeros((0, 3, 3), np.float32)
         double_sided = np.concatenate(self.sided_chunks) if self.sided_chunks else np.zeros(0, bool)
