@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import bpy
 
-from . import session, viewport
+from . import preview, session, viewport
 
 
 def _reported(engine, call) -> None:
@@ -23,12 +23,16 @@ class TroupeRenderEngine(bpy.types.RenderEngine):
     bl_idname = "TROUPE"
     bl_label = "Troupe"
     bl_use_postprocess = True
-    bl_use_preview = False
+    # Material, world and light previews and thumbnails, from one warm engine (addon/preview.py).
+    bl_use_preview = True
     # Materials and lights are Blender's standard shader nodes, which the export reads.
     bl_use_shading_nodes_custom = False
 
     # Blender checks the number of arguments of each method, so they cannot be wrapped by a decorator.
     def render(self, depsgraph):
+        if self.is_preview:
+            preview.render(self, depsgraph)  # a preview never reports: a thumbnail's failure is said on the console
+            return
         _reported(self, lambda: session.session().render(self, depsgraph))
 
     # Rendered shading in the 3D viewport: a session of actors per engine instance (addon/viewport.py).
@@ -59,10 +63,12 @@ def register():
     for cls in classes:
         bpy.utils.register_class(cls)
     viewport.register()
+    preview.register()
 
 
 def unregister():
     viewport.unregister()
+    preview.free()
     session.free()
     for cls in reversed(classes):
         bpy.utils.unregister_class(cls)

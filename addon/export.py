@@ -264,8 +264,8 @@ def convert_principled(node, name, warn) -> Surface:
         ("anisotropy", ("Anisotropic",), 0.0),
         ("alpha", ("Alpha",), 1.0),
     ):
-        if label == "alpha" and "opacity" in surface.textures:
-            continue
+        if label == "alpha" and ("opacity" in surface.textures or _is_one_minus_camera_ray(node.inputs["Alpha"])):
+            continue  # a cut-out's texture, or the camera's ray visibility (hidden_from)
         value = _value(node, name, warn, *names, default=neutral)
         if value != neutral:
             warn(f"material '{name}': Principled BSDF {label} ({value:g}) is not supported; rendered without it")
@@ -439,9 +439,35 @@ def _light_color(light) -> tuple[float, float, float]:
     return tuple(float(c) for c in color)
 
 
-def hidden_from(obj) -> tuple[str, ...]:
-    """The kinds of ray (RAY_VISIBILITY's) that an object's Ray Visibility turns off."""
-    return tuple(kind for kind, prop in RAY_VISIBILITY.items() if not getattr(obj, prop, True))
+def hidden_from(obj, materials=()) -> tuple[str, ...]:
+    """The kinds of ray (RAY_VISIBILITY's) that an object's Ray Visibility turns off, and the camera where every
+    one of its `materials` is see-through to camera rays alone (`transparent_to_camera`)."""
+    hidden = tuple(kind for kind, prop in RAY_VISIBILITY.items() if not getattr(obj, prop, True))
+    if "camera" not in hidden and materials and all(transparent_to_camera(m) for m in materials):
+        hidden += ("camera",)
+    return hidden
+
+
+def transparent_to_camera(material) -> bool:
+    """Whether `material` is a Principled BSDF whose Alpha is 1 − Light Path's Is Camera Ray: the floor of
+    Blender's own preview scene (and artists' shadow-and-reflection-only floors), which camera rays pass through
+    and every other ray sees, exactly what the camera's ray visibility off does."""
+    tree = None if material is None else material.node_tree
+    output = None if tree is None else _active_output(tree, "OUTPUT_MATERIAL")
+    shader = None if output is None else _linked_from(output.inputs["Surface"])
+    if shader is None or shader.bl_idname != "ShaderNodeBsdfPrincipled":
+        return False
+    return _is_one_minus_camera_ray(shader.inputs["Alpha"])
+
+
+def _is_one_minus_camera_ray(socket) -> bool:
+    source = from_socket(socket)
+    if source is None or source.node.bl_idname != "ShaderNodeMath" or source.node.operation != "SUBTRACT":
+        return False
+    minuend, subtrahend = source.node.inputs[0], source.node.inputs[1]
+    camera = from_socket(subtrahend)
+    return (from_socket(minuend) is None and minuend.default_value == 1.0 and camera is not None
+            and camera.node.bl_idname == "ShaderNodeLightPath" and camera.name == "Is Camera Ray")
 
 
 def convert_light_object(obj, matrix, name, warn) -> Light | None:
@@ -860,7 +886,7 @@ def export_depsgraph(depsgraph) -> Export:
             materials = _slot_materials(obj)
             proto = writer.prototype(obj, materials)
             if proto is not None:
-                writer.instance(name, matrix, proto, materials, hidden_from(obj))
+                writer.instance(name, matrix, proto, materials, hidden_from(obj, materials))
         elif obj.type == "LIGHT":
             light = convert_light_object(obj, matrix, name, warn)
             if light is not None:

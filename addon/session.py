@@ -206,6 +206,13 @@ class TileView:
     alpha: np.ndarray | None = None  # (h, w) float32, a transparent film's
 
 
+def tile_view(tile, rasterizer) -> TileView:
+    """What a new tile changed, as the engine's rasterizer holds it (in the engine's thread)."""
+    u = tile.unit
+    return TileView(u.x0, u.y0, *rasterizer.tile_preview(u), u.paths, tile.rays, tile.seconds,
+                    rasterizer.tile_alpha(u))
+
+
 class Film:
     """The Blender render result as tiles arrive: each pixel shows the mean of its samples in so far.
 
@@ -245,11 +252,18 @@ class Film:
         """Show what changed, if the last draw is at least DRAW_SECONDS old; True if it drew."""
         if self._dirty is None or now - self._drawn < DRAW_SECONDS:
             return False
+        self.flush()
+        self._drawn = now
+        return True
+
+    def flush(self) -> None:
+        """Show what changed since the last draw, now."""
+        if self._dirty is None:
+            return
         x0, y0, x1, y1 = self._dirty
         features = None if self.features is None else self.features[:, y0:y1, x0:x1]
         self._write(x0, y0, self.rgb[y0:y1, x0:x1], features)
-        self._dirty, self._drawn = None, now
-        return True
+        self._dirty = None
 
     def finish(self, result, denoise: bool = False) -> None:
         """The finished frame (a RenderResult), bitwise the backend's image; with `denoise`, Combined is that image
@@ -390,9 +404,7 @@ class FrameJob:
     def _on_tile(self, tile, rasterizer) -> None:
         if self.cancelled.is_set():
             raise Cancelled()
-        u = tile.unit
-        self.tiles.put(TileView(u.x0, u.y0, *rasterizer.tile_preview(u), u.paths, tile.rays, tile.seconds,
-                                rasterizer.tile_alpha(u)))
+        self.tiles.put(tile_view(tile, rasterizer))
 
     def _run(self, render) -> None:
         from troupe.backend.frame.master import RenderCancelled

@@ -176,6 +176,22 @@ class TROUPE_PT_performance(TroupeButtonsPanel, bpy.types.Panel):
         column.prop(context.scene.render, "preview_pixel_size", text="Pixel Size")
 
 
+class TROUPE_WORLD_PT_preview(TroupeButtonsPanel, bpy.types.Panel):
+    """The world's preview, as Cycles draws it (Blender's own world panels have none; the material's and the
+    light's Preview panels are borrowed)."""
+
+    bl_label = "Preview"
+    bl_context = "world"
+    bl_options = {"DEFAULT_CLOSED"}
+
+    @classmethod
+    def poll(cls, context):
+        return super().poll(context) and context.world is not None
+
+    def draw(self, context):
+        self.layout.template_preview(context.world)
+
+
 class TROUPE_PT_passes(TroupeButtonsPanel, bpy.types.Panel):
     bl_label = "Passes"
     bl_context = "view_layer"
@@ -188,7 +204,7 @@ class TROUPE_PT_passes(TroupeButtonsPanel, bpy.types.Panel):
 classes = (TROUPE_PT_sampling, TROUPE_PT_sampling_viewport, TROUPE_PT_sampling_render,
            TROUPE_PT_sampling_render_denoise, TROUPE_PT_sampling_advanced,
            TROUPE_PT_light_paths, TROUPE_PT_light_paths_max_bounces, TROUPE_PT_light_paths_clamping, TROUPE_PT_film,
-           TROUPE_PT_performance, TROUPE_PT_passes)
+           TROUPE_PT_performance, TROUPE_WORLD_PT_preview, TROUPE_PT_passes)
 
 
 def borrowed_panels():

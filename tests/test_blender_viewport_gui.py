@@ -23,7 +23,33 @@ from test_blender_binary import (ARTIFACTS, Interface, actor_processes, display,
 
 pytestmark = pytest.mark.slow
 
-# The viewport's half of the startup script: commands, the counters and the camera frame's place on screen.
+# The end of a startup script that defines COMMANDS (name -> a function returning what to answer) and state():
+# a timer carries out the commands the test writes (Viewport.command) and writes state() to viewport.json.
+SERVE_COMMANDS = """
+def mark(name, **data):
+    with open(os.path.join(out, name + ".tmp"), "w") as f:
+        json.dump({"time": time.time(), **data}, f)
+    os.replace(os.path.join(out, name + ".tmp"), os.path.join(out, name))
+
+def serve():
+    if os.path.exists(os.path.join(out, "quit")):  # Interface.quit
+        bpy.ops.wm.quit_blender()
+        return None
+    command_file = os.path.join(out, "command")
+    if os.path.exists(command_file):
+        with open(command_file) as f:
+            name = f.read().strip()
+        os.remove(command_file)
+        mark("done-" + name, **COMMANDS[name]())
+    mark("viewport.json", **state())
+    return 0.05
+
+bpy.app.timers.register(serve)
+with open(os.path.join(out, "ready"), "w") as f:  # Interface.wait_for reads a time
+    f.write(repr(time.time()))
+"""
+
+# The viewport's startup script: commands, the counters and the camera frame's place on screen.
 VIEWPORT_STARTUP = """
 import bpy, json, math, os, sys, time
 from bpy_extras.view3d_utils import location_3d_to_region_2d
@@ -46,11 +72,6 @@ space = area.spaces.active
 space.overlay.show_overlays = False
 space.show_gizmo = False
 space.region_3d.view_perspective = "CAMERA"  # the viewport frames what F12 renders
-
-def mark(name, **data):
-    with open(os.path.join(out, name + ".tmp"), "w") as f:
-        json.dump({"time": time.time(), **data}, f)
-    os.replace(os.path.join(out, name + ".tmp"), os.path.join(out, name))
 
 def camera_frame():
     camera = scene.camera
@@ -94,31 +115,18 @@ def solid():
 
 COMMANDS = {"rendered": rendered, "change": change, "recolour": recolour, "rotate": rotate, "solid": solid}
 
-def serve():
-    if os.path.exists(os.path.join(out, "quit")):  # Interface.quit
-        bpy.ops.wm.quit_blender()
-        return None
-    command_file = os.path.join(out, "command")
-    if os.path.exists(command_file):
-        with open(command_file) as f:
-            name = f.read().strip()
-        os.remove(command_file)
-        mark("done-" + name, **COMMANDS[name]())
-    mark("viewport.json", sessions=sessions(), frame=camera_frame(),
-         region=[region.x, region.y, region.width, region.height], window=[window.width, window.height])
-    return 0.05
-
-bpy.app.timers.register(serve)
-with open(os.path.join(out, "ready"), "w") as f:  # Interface.wait_for reads a time
-    f.write(repr(time.time()))
-"""
+def state():
+    return {"sessions": sessions(), "frame": camera_frame(),
+            "region": [region.x, region.y, region.width, region.height], "window": [window.width, window.height]}
+""" + SERVE_COMMANDS
 
 
 class Viewport(Interface):
     """Blender's interface with the viewport startup script: commands, counters and screenshots of the frame."""
 
-    def __init__(self, home, scene_file, display, out, samples):
-        super().__init__(home, scene_file, display, out, samples, startup=VIEWPORT_STARTUP,
+    def __init__(self, home, scene_file, display, out, samples, startup: str = VIEWPORT_STARTUP):
+        """`startup`: a script that serves commands and writes its state to viewport.json as VIEWPORT_STARTUP."""
+        super().__init__(home, scene_file, display, out, samples, startup=startup,
                          args=("-p", "0", "0", "960", "600"))
 
     def command(self, name: str, seconds: float = 30) -> dict:
@@ -139,8 +147,8 @@ class Viewport(Interface):
         deadline = time.monotonic() + seconds
         while True:
             assert self.process.poll() is None, f"Blender exited: {(self.out / 'blender.log').read_text()[-3000:]}"
-            state = self.state()
-            if condition(state):
+            state = self.state() if (self.out / "viewport.json").exists() else None  # None: not written yet
+            if state is not None and condition(state):
                 return state
             assert time.monotonic() < deadline, f"no {what} after {seconds} s: {json.dumps(state)[-2000:]}"
             time.sleep(0.05)
