@@ -137,20 +137,12 @@ def noise_frame(scene) -> int:
 
 def render_frame(backend, scene_data, settings, sampling: Sampling, *, region=None, steal: bool = True,
                  frame: int = 0, on_tile=None):
-    """One frame on `backend`, only `region`'s pixels (None: all): uniformly in one round, or, with a noise
-    threshold or a time limit, in the adaptive rounds of `troupe render --noise-threshold`."""
-    from troupe.backend.frame.adaptive import plan_region, render_adaptive
-    from troupe.backend.frame.master import SAMPLES_PER_UNIT
+    """One frame on `backend`, only `region`'s pixels (None: all), sampled as `troupe render` samples it."""
+    from troupe.backend.frame.adaptive import render_sampled
 
-    if sampling.noise_threshold is None and not sampling.time_limit:
-        units = None if region is None else plan_region(settings, frame, region)
-        return backend.render(scene_data, settings, steal=steal, frame=frame, on_tile=on_tile, units=units)
-    if sampling.noise_threshold is None:  # threshold 0: no tile stops early, the rounds are there for the clock
-        threshold, min_spp = 0.0, SAMPLES_PER_UNIT
-    else:
-        threshold, min_spp = sampling.noise_threshold, sampling.min_samples
-    return render_adaptive(backend, scene_data, settings, threshold, min_spp, frame=frame, steal=steal,
-                           on_tile=on_tile, region=region, time_limit=sampling.time_limit)
+    return render_sampled(backend, scene_data, settings, noise_threshold=sampling.noise_threshold,
+                          min_spp=sampling.min_samples, time_limit=sampling.time_limit, region=region, frame=frame,
+                          steal=steal, on_tile=on_tile)
 
 
 def worker_python() -> str:

@@ -6,6 +6,7 @@
                   [--noise-threshold X] [--min-spp N] [--denoise]
                   [--diffuse-bounces N] [--glossy-bounces N] [--transmission-bounces N] [--transparent-bounces N]
                   [--clamp-direct X] [--clamp-indirect X] [--transparent]
+                  [--region X0,Y0,X1,Y1 [--crop]] [--time-limit SECONDS]
     troupe blender ...        install or manage the Blender add-on (troupe.addon.install)
     troupe scenes build       regenerate the converted and analytic scenes in scenes/
     troupe warm               compile the tracer's kernels into this host's cache (set-up does this once)
@@ -18,6 +19,7 @@ from __future__ import annotations
 import argparse
 import importlib.metadata
 import logging
+import math
 import os
 import sys
 from pathlib import Path
@@ -44,6 +46,23 @@ def _resolution(text: str) -> tuple[int, int]:
     if width < 1 or height < 1:
         raise argparse.ArgumentTypeError(f"resolution must be positive, not {text!r}")
     return width, height
+
+
+def _region(text: str) -> tuple[int, int, int, int]:
+    try:
+        x0, y0, x1, y1 = (int(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"a region is X0,Y0,X1,Y1 in pixels, e.g. 16,8,48,40, not {text!r}") from None
+    if not (0 <= x0 < x1 and 0 <= y0 < y1):
+        raise argparse.ArgumentTypeError(f"a region needs 0 <= X0 < X1 and 0 <= Y0 < Y1, not {text!r}")
+    return x0, y0, x1, y1
+
+
+def _seconds(text: str) -> float:
+    value = float(text)
+    if not (value >= 0.0 and math.isfinite(value)):
+        raise argparse.ArgumentTypeError(f"must be a number of seconds, 0 or more, not {text!r}")
+    return value
 
 
 def _positive(text: str) -> int:
@@ -136,6 +155,13 @@ def parser() -> argparse.ArgumentParser:
                              "(e.g. 0.03: relative MSE about 1e-3); --spp caps any pixel's samples")
     render.add_argument("--min-spp", type=_positive, default=SAMPLES_PER_UNIT,
                         help=f"adaptive sampling: samples every tile gets first (default {SAMPLES_PER_UNIT})")
+    render.add_argument("--region", type=_region, default=None, metavar="X0,Y0,X1,Y1",
+                        help="trace only these pixels (columns X0..X1-1, rows Y0..Y1-1 from the top), bitwise the "
+                             "whole frame's there; the rest of the image is black (alpha 0 with --transparent)")
+    render.add_argument("--crop", action="store_true", help="with --region: write only the region's pixels")
+    render.add_argument("--time-limit", type=_seconds, default=0.0, metavar="SECONDS",
+                        help="stop sampling after this many seconds of tracing (0, the default: none); the "
+                             "image then depends on the machine's speed")
     render.set_defaults(run=_render)
 
     commands.add_parser("blender", help="install or manage the Blender add-on (troupe blender --help)")
@@ -168,7 +194,7 @@ def main(argv: list[str] | None = None) -> int:
 
 def _render(args) -> int:
     from .engines.faults import Faults, FaultSpecError
-    from .frame.adaptive import render_adaptive
+    from .frame.adaptive import render_sampled
     from .frame.denoise import DenoiseError, denoise, require_denoiser
     from .frame.image_io import write_exr, write_png
     from .frame.master import RenderFailed
@@ -185,6 +211,12 @@ def _render(args) -> int:
     except SceneError as err:
         raise UsageError(str(err)) from None
     width, height = args.resolution or tuple(scene.camera.resolution)
+    region = args.region
+    if region is not None and (region[2] > width or region[3] > height):
+        raise UsageError(f"--region {','.join(map(str, region))} is outside the {width}×{height} frame")
+    if args.crop and region is None:
+        raise UsageError("--crop needs a --region")
+    x0, y0, x1, y1 = region or (0, 0, width, height)
     settings = RenderSettings(width, height, spp=args.spp, max_depth=args.max_depth, seed=args.seed,
                               sampler=args.sampler, features=args.passes or args.denoise,
                               diffuse_bounces=args.diffuse_bounces, glossy_bounces=args.glossy_bounces,
@@ -208,17 +240,14 @@ def _render(args) -> int:
 
     engine, cluster_errors = _engine(args)
     with engine, \
-            tqdm(total=width * height * args.spp, unit="path", unit_scale=True, desc=path.name,
+            tqdm(total=(x1 - x0) * (y1 - y0) * args.spp, unit="path", unit_scale=True, desc=path.name,
                  disable=None) as bar:
         try:
             show = lambda tile, _: bar.update(tile.unit.paths)  # noqa: E731
-            if args.noise_threshold is None:
-                result = engine.render(scene, settings, steal=args.steal, frame=args.frame, on_tile=show,
-                                       tile=args.tile, samples_per_unit=args.samples_per_unit)
-            else:
-                result = render_adaptive(engine, scene, settings, args.noise_threshold, args.min_spp,
-                                         frame=args.frame, steal=args.steal, on_tile=show, tile=args.tile,
-                                         samples_per_unit=args.samples_per_unit)
+            result = render_sampled(engine, scene, settings, noise_threshold=args.noise_threshold,
+                                    min_spp=args.min_spp, time_limit=args.time_limit, region=region,
+                                    frame=args.frame, steal=args.steal, on_tile=show, tile=args.tile,
+                                    samples_per_unit=args.samples_per_unit)
         except RenderFailed as err:
             bar.close()
             print(f"troupe: render failed: {err}", file=sys.stderr)
@@ -226,12 +255,13 @@ def _render(args) -> int:
         except cluster_errors as err:  # the cluster cannot host the render: versions differ, no CPUs, no connection
             bar.close()
             raise UsageError(str(err)) from None
-    image, layers = result.image, {}
+    image, albedo, normal, alpha = _in_region(result, region, args.crop)
+    layers = {}
     if args.passes:
-        layers.update(albedo=("RGB", result.albedo), normal=("XYZ", result.normal))
+        layers.update(albedo=("RGB", albedo), normal=("XYZ", normal))
     if args.denoise:  # as Cycles writes it: the denoised image is the main one, the raw one its "Noisy Image"
         try:
-            image, layers["Noisy Image"] = denoise(result.image, result.albedo, result.normal), ("RGB", result.image)
+            image, layers["Noisy Image"] = denoise(image, albedo, normal), ("RGB", image)
         except DenoiseError as err:
             print(f"troupe: render failed: {err}", file=sys.stderr)
             return EXIT_FAILED
@@ -240,11 +270,13 @@ def _render(args) -> int:
         "seed": args.seed, "sampler": args.sampler, "frame": args.frame, "actors": result.actors,
         "renderSeconds": result.seconds,
         "loadBalancing": "steal" if args.steal else "none", **_adaptive_metadata(args, result),
-        **({"denoiser": "Open Image Denoise"} if args.denoise else {})},
-        layers or None, alpha=result.alpha)
+        **({"denoiser": "Open Image Denoise"} if args.denoise else {}),
+        **({"region": ",".join(map(str, region)), "cropped": int(args.crop)} if region else {}),
+        **({"timeLimit": args.time_limit} if args.time_limit else {})},
+        layers or None, alpha=alpha)
     if args.png:
-        write_png(args.png, image, result.alpha)
-    print(f"troupe: wrote {args.output} ({width}×{height}, {args.spp} spp, {result.actors} actors, "
+        write_png(args.png, image, alpha)
+    print(f"troupe: wrote {args.output} ({image.shape[1]}×{image.shape[0]}, {args.spp} spp, {result.actors} actors, "
           f"{result.seconds:.2f} s)", file=sys.stderr)
     if args.stats:
         print(stats_table(result))
@@ -253,11 +285,32 @@ def _render(args) -> int:
     return 0
 
 
+def _in_region(result, region, crop: bool):
+    """The result's image, albedo, normal and alpha: the region's pixels (all of them without a region), cut out
+    with `crop`, else in the whole frame with black (and alpha 0) around them, as Blender composes a region."""
+    import numpy as np
+
+    layers = (result.image, result.albedo, result.normal, result.alpha)
+    if region is None:
+        return layers
+    x0, y0, x1, y1 = region
+    if crop:
+        return tuple(None if a is None else np.ascontiguousarray(a[y0:y1, x0:x1]) for a in layers)
+    kept = []
+    for layer in layers:
+        if layer is not None:
+            inside, layer = layer[y0:y1, x0:x1], np.zeros_like(layer)
+            layer[y0:y1, x0:x1] = inside
+        kept.append(layer)
+    return tuple(kept)
+
+
 def _adaptive_metadata(args, result) -> dict:
-    if args.noise_threshold is None:
+    if result.adaptive is None:
         return {}
-    return {"noiseThreshold": args.noise_threshold, "minSamples": args.min_spp,
-            "meanSamples": float(result.adaptive.samples.mean())}
+    threshold = {} if args.noise_threshold is None else {"noiseThreshold": args.noise_threshold,
+                                                          "minSamples": args.min_spp}
+    return {**threshold, "meanSamples": float(result.adaptive.samples.mean())}
 
 
 def adaptive_table(result) -> str:

@@ -87,3 +87,36 @@ def test_output_folders_are_made_and_unwritable_places_are_refused(tmp_path):
     assert main(["render", "rect_plane", "-o", str(out), "--spp", "1", "--actors", "1",
                  "--resolution", "16x16"]) == 0
     assert out.is_file()
+
+
+def test_a_region_traces_only_its_pixels_bitwise_the_whole_frames_there_and_crop_cuts_it_out(tmp_path):
+    args = ["--spp", "8", "--resolution", "48x40", "--actors", "2", "--tile", "16"]
+    assert main(["render", "cornell", "-o", str(tmp_path / "whole.exr"), *args]) == 0
+    assert main(["render", "cornell", "-o", str(tmp_path / "region.exr"), *args, "--region", "5,9,37,30"]) == 0
+    assert main(["render", "cornell", "-o", str(tmp_path / "crop.exr"), *args, "--region", "5,9,37,30",
+                 "--crop"]) == 0
+    whole, _ = read_exr(tmp_path / "whole.exr")
+    region, meta = read_exr(tmp_path / "region.exr")
+    crop, _ = read_exr(tmp_path / "crop.exr")
+    assert meta["region"] == "5,9,37,30" and region.shape == whole.shape and crop.shape == (21, 32, 3)
+    assert np.array_equal(region[9:30, 5:37], whole[9:30, 5:37]) and np.array_equal(crop, whole[9:30, 5:37])
+    outside = np.ones(whole.shape[:2], bool)
+    outside[9:30, 5:37] = False
+    assert not region[outside].any() and whole[outside].mean() > 0.01
+
+
+def test_a_region_outside_the_frame_or_a_crop_without_one_is_refused(tmp_path, capsys):
+    out = str(tmp_path / "x.exr")
+    assert main(["render", "cornell", "-o", out, "--resolution", "32x32", "--region", "0,0,40,8"]) == 2
+    assert "outside the 32×32 frame" in capsys.readouterr().err
+    assert main(["render", "cornell", "-o", out, "--resolution", "32x32", "--crop"]) == 2
+    assert "--crop needs a --region" in capsys.readouterr().err
+
+
+def test_a_time_limit_stops_sampling_after_the_first_round(tmp_path):
+    exr = tmp_path / "limited.exr"
+    assert main(["render", "cornell", "-o", str(exr), "--spp", "4096", "--resolution", "32x32", "--actors", "2",
+                 "--time-limit", "0.2"]) == 0
+    image, meta = read_exr(exr)
+    assert meta["timeLimit"] == np.float32(0.2) and 16 <= meta["meanSamples"] < 4096  # every pixel has its first round
+    assert np.isfinite(image).all() and image.mean() > 0.01

@@ -306,6 +306,25 @@ def render_adaptive(engine, scene, settings: RenderSettings, noise_threshold: fl
     return engine.render(scene, settings, steal=steal, frame=frame, on_tile=tile_in, planner=sampler)
 
 
+def render_sampled(engine, scene, settings: RenderSettings, *, noise_threshold: float | None = None,
+                   min_spp: int = SAMPLES_PER_UNIT, time_limit: float = 0.0, region: Region | None = None,
+                   frame: int = 0, steal: bool = True,
+                   on_tile: Callable[[TileResult, Rasterizer], None] | None = None, tile: int = TILE_SIZE,
+                   samples_per_unit: int = SAMPLES_PER_UNIT):
+    """One frame as `troupe render` and F12 sample it: uniformly in one round (only `region`'s pixels, if given),
+    or, with a noise threshold or a time limit, in `render_adaptive`'s rounds (a time limit alone plans them with
+    threshold 0, so that no tile stops early: the rounds are there for the clock)."""
+    if noise_threshold is None and not time_limit:
+        units = None if region is None else plan_region(settings, frame, region, tile, samples_per_unit)
+        return engine.render(scene, settings, steal=steal, frame=frame, on_tile=on_tile, tile=tile,
+                             samples_per_unit=samples_per_unit, units=units)
+    if noise_threshold is None:
+        noise_threshold, min_spp = 0.0, samples_per_unit
+    return render_adaptive(engine, scene, settings, noise_threshold, min_spp, frame=frame, steal=steal,
+                           on_tile=on_tile, tile=tile, samples_per_unit=samples_per_unit, region=region,
+                           time_limit=time_limit)
+
+
 def _numbered(units: list[WorkUnit], first_id: int) -> list[WorkUnit]:
     return [replace(u, unit_id=first_id + i) for i, u in enumerate(units)]
 
