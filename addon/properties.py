@@ -61,6 +61,34 @@ class TroupeRenderSettings(bpy.types.PropertyGroup):
         description="Number of samples per pixel in the 3D viewport's Rendered shading",
         min=1, max=1 << 24, default=32,
     )
+    use_preview_adaptive_sampling: BoolProperty(
+        name="Noise Threshold",
+        description="In the viewport, stop giving a tile more passes once its estimated relative noise is below "
+                    "the threshold, after Min Samples",
+        default=False,
+    )
+    preview_adaptive_threshold: FloatProperty(
+        name="Noise Threshold",
+        description="The estimated relative RMS error of a tile at which the viewport stops sampling it",
+        min=0.0, max=1.0, soft_min=0.001, default=0.1, precision=4, step=0.1,
+    )
+    preview_adaptive_min_samples: IntProperty(
+        name="Min Samples",
+        description="Samples every pixel of the viewport gets before the noise threshold is checked",
+        min=1, max=1 << 24, default=4,
+    )
+    preview_time_limit: FloatProperty(
+        name="Time Limit",
+        description="Stop the viewport's passes after this long at full resolution (0: no limit). The image then "
+                    "depends on time, not only on the scene and the settings",
+        min=0.0, default=0.0, step=100, unit="TIME_ABSOLUTE",
+    )
+    use_preview_denoising: BoolProperty(
+        name="Denoise",
+        description="Denoise the viewport with Open Image Denoise on its albedo and normal at the end of each pass "
+                    "at full resolution",
+        default=False,
+    )
     preview_start_resolution: IntProperty(
         name="Start Pixels",
         description="Resolution (of the viewport's larger side) at which the viewport starts rendering after a "

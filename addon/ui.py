@@ -38,6 +38,24 @@ def split(layout):
     return layout
 
 
+def draw_sampling(layout, settings, prefix: str) -> None:
+    """Cycles' Noise Threshold, Max (or plain) Samples, Min Samples and Time Limit rows, of the render's settings
+    (`prefix` "") or the viewport's ("preview_")."""
+    use = f"use_{prefix}adaptive_sampling"
+    row = layout.column(align=True, heading="Noise Threshold").row(align=True)
+    row.prop(settings, use, text="")
+    threshold = row.row()
+    threshold.active = getattr(settings, use)
+    threshold.prop(settings, f"{prefix}adaptive_threshold", text="")
+    column = layout.column(align=True)
+    if getattr(settings, use):
+        column.prop(settings, f"{prefix}samples", text="Max Samples")
+        column.prop(settings, f"{prefix}adaptive_min_samples", text="Min Samples")
+    else:
+        column.prop(settings, f"{prefix}samples", text="Samples")
+    column.prop(settings, f"{prefix}time_limit")
+
+
 class TroupeButtonsPanel:
     bl_space_type = "PROPERTIES"
     bl_region_type = "WINDOW"
@@ -61,8 +79,21 @@ class TROUPE_PT_sampling_viewport(TroupeButtonsPanel, bpy.types.Panel):
     bl_parent_id = "TROUPE_PT_sampling"
 
     def draw(self, context):
+        draw_sampling(split(self.layout), context.scene.troupe, "preview_")
+
+
+class TROUPE_PT_sampling_viewport_denoise(TroupeButtonsPanel, bpy.types.Panel):
+    bl_label = "Denoise"
+    bl_parent_id = "TROUPE_PT_sampling_viewport"
+    bl_options = {"DEFAULT_CLOSED"}
+
+    def draw_header(self, context):
+        self.layout.prop(context.scene.troupe, "use_preview_denoising", text="")
+
+    def draw(self, context):
         layout = split(self.layout)
-        layout.prop(context.scene.troupe, "preview_samples", text="Samples")
+        layout.active = context.scene.troupe.use_preview_denoising
+        layout.label(text="Denoiser: Open Image Denoise, at the end of each pass")
 
 
 class TROUPE_PT_sampling_render(TroupeButtonsPanel, bpy.types.Panel):
@@ -70,20 +101,7 @@ class TROUPE_PT_sampling_render(TroupeButtonsPanel, bpy.types.Panel):
     bl_parent_id = "TROUPE_PT_sampling"
 
     def draw(self, context):
-        layout = split(self.layout)
-        settings = context.scene.troupe
-        row = layout.column(align=True, heading="Noise Threshold").row(align=True)
-        row.prop(settings, "use_adaptive_sampling", text="")
-        threshold = row.row()
-        threshold.active = settings.use_adaptive_sampling
-        threshold.prop(settings, "adaptive_threshold", text="")
-        column = layout.column(align=True)
-        if settings.use_adaptive_sampling:
-            column.prop(settings, "samples", text="Max Samples")
-            column.prop(settings, "adaptive_min_samples", text="Min Samples")
-        else:
-            column.prop(settings, "samples", text="Samples")
-        column.prop(settings, "time_limit")
+        draw_sampling(split(self.layout), context.scene.troupe, "")
 
 
 class TROUPE_PT_sampling_render_denoise(TroupeButtonsPanel, bpy.types.Panel):
@@ -201,7 +219,8 @@ class TROUPE_PT_passes(TroupeButtonsPanel, bpy.types.Panel):
         layout.prop(context.view_layer.troupe, "denoising_store_passes")
 
 
-classes = (TROUPE_PT_sampling, TROUPE_PT_sampling_viewport, TROUPE_PT_sampling_render,
+classes = (TROUPE_PT_sampling, TROUPE_PT_sampling_viewport, TROUPE_PT_sampling_viewport_denoise,
+           TROUPE_PT_sampling_render,
            TROUPE_PT_sampling_render_denoise, TROUPE_PT_sampling_advanced,
            TROUPE_PT_light_paths, TROUPE_PT_light_paths_max_bounces, TROUPE_PT_light_paths_clamping, TROUPE_PT_film,
            TROUPE_PT_performance, TROUPE_WORLD_PT_preview, TROUPE_PT_passes)

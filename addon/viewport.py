@@ -194,15 +194,25 @@ class ProgressivePasses:
 
     def __init__(self, settings, targets: list[int], *, tile: int = TILE, frame: int = 0,
                  round_paths: int = ROUND_PATHS, superseded: Callable[[], bool] = lambda: False,
-                 on_pass: Callable[[object, int], None] = lambda rasterizer, samples: None):
+                 on_pass: Callable[[object, int], None] = lambda rasterizer, samples: None,
+                 noise_threshold: float | None = None, min_samples: int = 1, time_limit: float = 0.0,
+                 clock: Callable[[], float] = time.perf_counter):
         from troupe.backend.frame.master import SAMPLES_PER_UNIT
 
         self.settings, self.targets, self.tile, self.frame = settings, targets, tile, frame
         self.round_paths, self.step = round_paths, SAMPLES_PER_UNIT
         self.superseded, self.on_pass = superseded, on_pass
+        self.noise_threshold, self.min_samples = noise_threshold, min_samples
+        self.time_limit, self._clock, self._started = time_limit, clock, clock()
+        w, h = settings.width, settings.height
+        # The tiles still sampled: with a noise threshold, those whose error is above it (see _converged).
+        self.tiles = [(x0, y0, min(x0 + tile, w), min(y0 + tile, h)) for y0 in range(0, h, tile)
+                      for x0 in range(0, w, tile)]
+        self.converged: list[tuple[int, int, int, int]] = []
         self.passes = 0  # passes complete
         self._pending: list = []  # the current pass's units not issued yet
         self._issued = 0  # passes whose units were all issued
+        self._floor: float | None = None
 
     def first_round(self):
         return self._round()
@@ -210,10 +220,30 @@ class ProgressivePasses:
     def next_round(self, rasterizer):
         if not self._pending:  # the round that just ended completed a pass
             self.passes += 1
-            self.on_pass(rasterizer, self.targets[self.passes - 1])
-            if self.passes == len(self.targets):
+            samples = self.targets[self.passes - 1]
+            if self.noise_threshold is not None and samples >= max(2, self.min_samples):
+                self._converged(rasterizer, samples)
+            self.on_pass(rasterizer, samples)
+            if self.passes == len(self.targets) or not self.tiles:
                 return []
+        if self.time_limit and self._clock() - self._started >= self.time_limit:
+            return []
         return [] if self.superseded() else self._round()
+
+    def _converged(self, rasterizer, samples: int) -> None:
+        """Stop the tiles whose relative error, estimated from their two half-buffers as `troupe render
+        --noise-threshold` estimates it (adaptive.relative_error, with the first estimate's mean as the floor), is
+        at most the threshold."""
+        from troupe.backend.frame.adaptive import relative_error
+
+        sums = {rect: rasterizer.tile_sums(rect) for rect in self.tiles}
+        if self._floor is None:
+            total = sum(float(even.sum() + odd.sum()) for even, odd, _, _ in sums.values())
+            pixels = sum((x1 - x0) * (y1 - y0) for x0, y0, x1, y1 in self.tiles) * 3
+            self._floor = max(total / pixels / samples, np.finfo(np.float64).tiny)
+        still = [rect for rect in self.tiles if relative_error(*sums[rect][:3], self._floor) > self.noise_threshold]
+        self.converged += [rect for rect in self.tiles if rect not in still]
+        self.tiles = still
 
     def result(self, rasterizer) -> None:
         """What the engine's RenderResult.adaptive holds: nothing, the passes are uniform."""
@@ -236,9 +266,8 @@ class ProgressivePasses:
         s0, s1 = (self.targets[index - 1] if index else 0), self.targets[index]
         # Ranges cut on F12's grid of SAMPLES_PER_UNIT samples.
         cuts = sorted({s0, s1, *range(-(-s0 // self.step) * self.step, s1, self.step)})
-        w, h, tile = self.settings.width, self.settings.height, self.tile
-        return [WorkUnit(0, self.frame, x0, y0, min(x0 + tile, w), min(y0 + tile, h), a, b)
-                for y0 in range(0, h, tile) for x0 in range(0, w, tile) for a, b in zip(cuts, cuts[1:])]
+        return [WorkUnit(0, self.frame, x0, y0, x1, y1, a, b) for x0, y0, x1, y1 in self.tiles
+                for a, b in zip(cuts, cuts[1:])]
 
     @staticmethod
     def _paths(unit) -> int:
@@ -276,6 +305,10 @@ class ViewportOptions:
     samples: int
     start_resolution: int
     pixel_size: int
+    noise_threshold: float | None = None  # a tile's relative error at which its passes stop (None: off)
+    min_samples: int = 1  # the samples of every pixel before the noise threshold is checked
+    time_limit: float = 0.0  # seconds of full-resolution passes (0: none)
+    denoise: bool = False  # each full-resolution pass denoised (the settings then gather the features)
 
 
 @dataclass
@@ -406,21 +439,28 @@ class ViewportRenderer:
             full = divider == options.pixel_size
             settings = replace(options.settings, width=width, height=height,
                                spp=options.samples if full else 1)
-            self._render_frame(request, settings, pass_targets(settings.spp))
+            self._render_frame(request, settings, pass_targets(settings.spp), options if full else None)
 
-    def _render_frame(self, request: _Request, settings, targets: list[int]) -> None:
-        """One frame session at one resolution: its passes, as ProgressivePasses plans them."""
+    def _render_frame(self, request: _Request, settings, targets: list[int],
+                      full: ViewportOptions | None = None) -> None:
+        """One frame session at one resolution: its passes, as ProgressivePasses plans them; at full resolution
+        (`full`, the options), with its noise threshold, time limit and denoising."""
         latest = self._latest
         film = np.zeros((settings.height, settings.width, 3), np.float32)
         if latest is not None:  # the last image, enlarged, until this pass's tiles replace it
             film[:] = resized(latest.rgba[::-1, :, :3], settings.width, settings.height)
+        denoise = full is not None and full.denoise
+        features = np.zeros((2, *film.shape), np.float32) if denoise else None  # albedo, normal
         shown, complete = [time.perf_counter()], [0]  # when the film was last shown; its last whole pass
 
         def on_tile(tile, rasterizer):
             if self._superseded(request.generation):
                 return
             u = tile.unit
-            film[u.y0:u.y1, u.x0:u.x1] = rasterizer.tile_preview(u)[0]
+            rgb, albedo, normal = rasterizer.tile_preview(u)
+            film[u.y0:u.y1, u.x0:u.x1] = rgb
+            if features is not None:
+                features[0, u.y0:u.y1, u.x0:u.x1], features[1, u.y0:u.y1, u.x0:u.x1] = albedo, normal
             if time.perf_counter() - shown[0] >= REDRAW_SECONDS:
                 shown[0] = time.perf_counter()
                 self._publish(request, film, complete[0])
@@ -430,25 +470,38 @@ class ViewportRenderer:
                 return
             complete[0] = samples
             if samples != targets[-1]:  # the last is shown once the render returned what it sent
-                self._pass_done(request, settings, film, samples)
+                self._pass_done(request, settings, film, samples, features)
 
         scene = replace(request.scene, camera=request.view.camera(settings.width, settings.height))
+        adaptive = {} if full is None else {"noise_threshold": full.noise_threshold,
+                                            "min_samples": full.min_samples, "time_limit": full.time_limit}
         planner = ProgressivePasses(settings, targets, round_paths=self.round_paths,
-                                    superseded=lambda: self._superseded(request.generation), on_pass=on_pass)
+                                    superseded=lambda: self._superseded(request.generation), on_pass=on_pass,
+                                    **adaptive)
         self.counters["renders"] += 1
         result = self.backend.render(scene, settings, planner=planner, on_tile=on_tile)
         self.last_placed = sorted({*self.last_placed, *result.placed})
         for group in result.placed:
             self.placed[group] = self.placed.get(group, 0) + 1
-        if complete[0] == targets[-1] and not self._superseded(request.generation):
-            self._pass_done(request, settings, film, complete[0])
+        if self._superseded(request.generation):
+            return
+        if complete[0] == targets[-1]:
+            self._pass_done(request, settings, film, complete[0], features)
+        else:  # stopped early by the time limit (a pass's tiles in so far) or the noise threshold
+            self._publish(request, film, complete[0])
 
-    def _pass_done(self, request: _Request, settings, film: np.ndarray, samples: int) -> None:
-        """A whole pass: counted, listed among the last passes and shown."""
+    def _pass_done(self, request: _Request, settings, film: np.ndarray, samples: int,
+                   features: np.ndarray | None = None) -> None:
+        """A whole pass: counted, listed among the last passes and shown (denoised, given the `features`)."""
         self.counters["passes"] += 1
         self.passes = [*self.passes[-15:], {"generation": request.generation, "scene_version": request.scene_version,
                                             "width": settings.width, "height": settings.height, "samples": samples,
-                                            "time": time.time()}]
+                                            "time": time.time(), "denoised": features is not None}]
+        if features is not None:
+            from troupe.backend.frame.denoise import denoise
+
+            self.counters["denoised"] = self.counters.get("denoised", 0) + 1
+            film = denoise(film, features[0], features[1])
         self._publish(request, film, samples)
 
     def _publish(self, request: _Request, film: np.ndarray, samples: int) -> None:
@@ -471,9 +524,12 @@ def viewport_options(scene, context) -> ViewportOptions:
 
     props, pixel_size = scene.troupe, scene.render.preview_pixel_size
     pixels = context.preferences.system.pixel_size if pixel_size == "AUTO" else int(pixel_size)
+    denoise = props.use_preview_denoising
     # The viewport draws an opaque image: a transparent film would leave the world black there, not see-through.
-    settings = replace(render_settings(scene), film_transparent=False)
-    return ViewportOptions(settings, props.preview_samples, props.preview_start_resolution, max(1, int(round(pixels))))
+    settings = replace(render_settings(scene, features=denoise), film_transparent=False)
+    threshold = props.preview_adaptive_threshold if props.use_preview_adaptive_sampling else None
+    return ViewportOptions(settings, props.preview_samples, props.preview_start_resolution, max(1, int(round(pixels))),
+                           threshold, props.preview_adaptive_min_samples, props.preview_time_limit, denoise)
 
 
 class ViewportSession:

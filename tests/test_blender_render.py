@@ -92,12 +92,16 @@ def test_troupe_is_a_render_engine_with_cycles_style_settings():
     assert props.sampler == "SOBOL" and settings.sampler == "sobol"
     props.sampler = "INDEPENDENT"
     assert session.render_settings(scene).sampler == "independent"
-    for panel in ui.classes:
-        assert panel.poll(SimpleNamespace(engine="TROUPE")) and not panel.poll(SimpleNamespace(engine="CYCLES"))
+    world = bpy.data.worlds.new("Panels")
+    for panel in ui.classes:  # (the world's Preview panel needs a world too)
+        assert panel.poll(SimpleNamespace(engine="TROUPE", world=world))
+        assert not panel.poll(SimpleNamespace(engine="CYCLES", world=world))
     # Blender's own material, light and world panels are shown for Troupe; EEVEE's own settings are not.
     from bl_ui import properties_data_light, properties_material, properties_world
 
     assert "TROUPE" in properties_material.EEVEE_MATERIAL_PT_surface.COMPAT_ENGINES
+    assert "TROUPE" in properties_material.MATERIAL_PT_preview.COMPAT_ENGINES  # previews are Troupe's
+    assert "TROUPE" in properties_data_light.DATA_PT_preview.COMPAT_ENGINES
     assert "TROUPE" in properties_data_light.DATA_PT_EEVEE_light.COMPAT_ENGINES
     assert "TROUPE" in properties_world.EEVEE_WORLD_PT_surface.COMPAT_ENGINES
     assert "TROUPE" not in properties_world.EEVEE_WORLD_PT_mist.COMPAT_ENGINES

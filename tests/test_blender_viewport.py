@@ -5,6 +5,7 @@ Ray, slow), and the session's export and re-sending against a real depsgraph in 
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 import threading
 import time
 from types import SimpleNamespace
@@ -295,6 +296,58 @@ def test_a_restart_during_a_long_pass_waits_only_for_the_round_in_progress():
         assert time.monotonic() - moved < 2.0
     finally:
         renderer.stop()
+
+
+def render_to_the_end(options: ViewportOptions, idle: float = 1.0):
+    """The viewport's passes of tiny_scene under `options` until no pass has come for `idle` seconds: the passes
+    of the request, the last image and the renderer's counters."""
+    renderer = ViewportRenderer(LocalEngine(actors=2), lambda: None)
+    try:
+        renderer.set_scene(tiny_scene(), 1)
+        renderer.set_options(options)
+        renderer.set_view(looking_down())
+        wait_for(lambda: renderer.latest() is not None and renderer.latest().samples >= 1, renderer=renderer)
+        count, since = len(renderer.passes), time.monotonic()
+        while time.monotonic() - since < idle:
+            if len(renderer.passes) != count:
+                count, since = len(renderer.passes), time.monotonic()
+            if renderer.passes and renderer.passes[-1]["samples"] == options.samples:
+                break
+            time.sleep(0.05)
+        time.sleep(0.2)
+        return passes_of(renderer, renderer.generation), renderer.latest(), dict(renderer.counters), renderer.passes
+    finally:
+        renderer.stop()
+
+
+def test_a_viewport_noise_threshold_stops_the_converged_tiles_passes_after_min_samples():
+    settings = replace(OPTIONS.settings, spp=256)
+    everything, _, _, _ = render_to_the_end(replace(OPTIONS, settings=settings, samples=256))
+    assert everything[-1] == (64, 256)
+    passes, image, _, _ = render_to_the_end(replace(OPTIONS, settings=settings, samples=256, noise_threshold=0.3,
+                                                    min_samples=4))
+    assert passes[-1][1] < 256 and passes[-1][1] >= 4 and np.isfinite(image.rgba).all()
+    strict, _, _, _ = render_to_the_end(replace(OPTIONS, settings=settings, samples=256, noise_threshold=1e-6,
+                                                min_samples=4))
+    assert strict[-1] == (64, 256)  # the control: a threshold no tile reaches stops none
+
+
+def test_a_viewport_time_limit_stops_the_passes():
+    slow = replace(OPTIONS, settings=replace(OPTIONS.settings, spp=1 << 20), samples=1 << 20, time_limit=1.0)
+    passes, image, _, _ = render_to_the_end(slow, idle=3.0)
+    assert passes and passes[-1][1] < 1 << 20 and image.samples < 1 << 20
+
+
+def test_viewport_denoise_denoises_each_full_resolution_pass():
+    """Which passes are denoised; how much closer OIDN brings an image is test_blender_denoise.py's (F12 and the
+    viewport call the same backend.frame.denoise)."""
+    _, noisy, _, _ = render_to_the_end(OPTIONS)
+    features = replace(OPTIONS.settings, features=True)
+    _, denoised, counters, passes = render_to_the_end(replace(OPTIONS, settings=features, denoise=True))
+    assert counters["denoised"] == 4 and [p["denoised"] for p in passes if p["width"] == 64] == [True] * 4
+    assert [p["denoised"] for p in passes if p["width"] == 16] == [False]  # the start resolution's pass is not
+    assert np.isfinite(denoised.rgba).all() and not np.array_equal(denoised.rgba, noisy.rgba)
+    assert np.abs(denoised.rgba - noisy.rgba).mean() < 0.05 * noisy.rgba[..., :3].mean()  # the same picture
 
 
 # --- the session against a real depsgraph ---------------------------------------------------------------------
