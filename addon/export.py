@@ -17,7 +17,10 @@ Ray visibility (Object › Visibility › Ray Visibility, and the world's) trave
 attributes, kind camera, diffuse, glossy, transmission or shadow, authored false on an object's instance prim,
 a light's prim or the environment's DomeLight for each kind that is off (the loader's module doc gives their
 meaning); a light's Cast Shadow off is warned about. `/World` says `troupe:defaultLight = false`: a scene without
-lights is black in Cycles, not lit from the camera as the loader lights other such stages.
+lights is black in Cycles, not lit from the camera as the loader lights other such stages; and it says
+`troupe:missingTextures = "magenta"`: an image that is missing or cannot be read (a path to nowhere, packed data
+that does not decode) renders magenta with a warning naming the file and the material, as in Cycles, instead of
+failing the render.
 """
 from __future__ import annotations
 
@@ -796,6 +799,7 @@ class _StageWriter:
         world = UsdGeom.Xform.Define(self.stage, WORLD)
         self.stage.SetDefaultPrim(world.GetPrim())
         world.GetPrim().CreateAttribute("troupe:defaultLight", Sdf.ValueTypeNames.Bool).Set(False)
+        world.GetPrim().CreateAttribute("troupe:missingTextures", Sdf.ValueTypeNames.Token).Set("magenta")
         for path in (LOOKS, OBJECTS, LIGHTS):
             UsdGeom.Scope.Define(self.stage, path)
         # A class prim: composed into each instance by reference, never rendered itself.

@@ -10,8 +10,8 @@ What a material input can read, as Cycles evaluates it:
   space (sRGB, or a linear / Non-Color one read raw);
 - a Normal Map node in tangent space at strength 1 (rgb · 2 − 1, UsdPreviewSurface's normal).
 Anything else between the texture and the input is warned about by name, and the input keeps its own value. A
-packed image is written, byte for byte, to a file named by its content in the temporary folder, since USD names
-textures by file.
+packed image is written, byte for byte, to a file with the image's name in a folder named by its content in the
+temporary folder, since USD names textures by file.
 """
 from __future__ import annotations
 
@@ -126,8 +126,10 @@ def _image_file(image, what: str, warn) -> str | None:
         return None
     if image.packed_file is not None:
         data = bytes(image.packed_file.data)
-        suffix = os.path.splitext(image.filepath or image.name)[1] or ".png"
-        path = os.path.join(tempfile.gettempdir(), "troupe-packed", hashlib.sha256(data).hexdigest() + suffix)
+        stem, suffix = os.path.splitext(os.path.basename(bpy.path.abspath(image.filepath)) or image.name)
+        # A folder per content, the file keeping the image's own name so that a message about it names the image.
+        name = (bpy.path.clean_name(stem) or "image") + (suffix or ".png")
+        path = os.path.join(tempfile.gettempdir(), "troupe-packed", hashlib.sha256(data).hexdigest(), name)
         if not os.path.exists(path):
             os.makedirs(os.path.dirname(path), exist_ok=True)
             with open(path + ".part", "wb") as out:

@@ -1,7 +1,7 @@
 """The `troupe` command.
 
     troupe render SCENE -o OUT.exr [--spp N] [--actors N] [--resolution WxH] [--max-depth N] [--seed N]
-                  [--sampler sobol|independent] [--camera PRIM]
+                  [--sampler sobol|independent] [--camera PRIM] [--missing-textures error|magenta]
                   [--no-steal] [--png OUT.png] [--stats] [--passes] [--backend local|ray|ray://HOST:PORT]
                   [--noise-threshold X] [--min-spp N] [--denoise]
                   [--diffuse-bounces N] [--glossy-bounces N] [--transmission-bounces N] [--transparent-bounces N]
@@ -112,6 +112,9 @@ def parser() -> argparse.ArgumentParser:
     render.add_argument("--camera", metavar="PRIM", default=None,
                         help="the path of the camera prim to render through, e.g. /World/Cam (default: the render "
                              "settings' camera, else the first camera, else a view framing the whole scene)")
+    render.add_argument("--missing-textures", choices=("error", "magenta"), default=None,
+                        help="an image texture that is missing or unreadable: error, or magenta with a warning as "
+                             "Cycles renders it (default: the stage's troupe:missingTextures, else error)")
     render.add_argument("--max-depth", type=int, default=6,
                         help="path length as in Mitsuba: 1 emitters only, 2 direct light, -1 unbounded (default 6)")
     for kind, what in (("diffuse", "diffuse"), ("glossy", "glossy (specular reflection)"),
@@ -207,7 +210,7 @@ def _render(args) -> int:
         raise UsageError(str(err)) from None
     path = _scene_path(args.scene)
     try:
-        scene = load_usd(path, camera=args.camera)
+        scene = load_usd(path, camera=args.camera, missing_textures=args.missing_textures)
     except SceneError as err:
         raise UsageError(str(err)) from None
     width, height = args.resolution or tuple(scene.camera.resolution)

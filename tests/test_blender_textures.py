@@ -308,3 +308,38 @@ def test_a_scene_with_every_feature_at_once_matches_cycles(tmp_path):
     troupe_settings(scene, samples=256, bounces=16, seed=1)
     troupe = render_still(scene, tmp_path / "troupe.exr")
     assert worst_region(troupe, reference) < 0.03
+
+
+# --- an image Blender cannot read ----------------------------------------------------------------------------------
+def unreadable_images_scene(tmp_path):
+    """A floor whose Image Texture's file was deleted after loading, and a card whose packed image is bytes that
+    decode as nothing: Cycles renders both magenta."""
+    scene = new_scene((64, 48))
+    floor = textured_diffuse("Lost", colour_chequer(tmp_path / "lost.png"))
+    plane(6, material=floor)
+    (tmp_path / "lost.png").unlink()
+    floor.node_tree.nodes["Image Texture"].image.reload()
+    card = textured_diffuse("Garbled", colour_chequer(tmp_path / "garbled.png", seed=9))
+    garbage = b"not a png at all " * 64
+    card.node_tree.nodes["Image Texture"].image.pack(data=garbage, data_len=len(garbage))
+    plane(1.5, location=(1.2, 0.8, 0.6), rotation_deg=(70, 0, 0), material=card)
+    add_camera((0, -3.5, 5), (35, 0, 0), lens=30.0)
+    add_light("SUN", energy=3.0, rotation_deg=(25, 15, 0), angle=0.0)
+    _sky()
+    return scene
+
+
+@pytest.mark.slow
+def test_missing_and_undecodable_images_render_magenta_as_in_cycles_with_a_warning(tmp_path, capfd):
+    cycles, troupe = direct_light_renders(unreadable_images_scene(tmp_path), tmp_path)
+    out = capfd.readouterr().out
+    warned = [line for line in out.splitlines() if "Troupe:" in line and "magenta" in line]
+    assert any("lost.png" in w and "/World/Looks/Lost" in w and "does not exist" in w for w in warned), out
+    assert any("garbled.png" in w and "/World/Looks/Garbled" in w and "cannot be read" in w for w in warned), out
+    worst = worst_region(troupe, cycles)
+    print(f"worst region {worst:.4f}; ratios", np.round([troupe[r].mean((0, 1)) / np.maximum(
+        cycles[r].mean((0, 1)), 0.05) for r in REGIONS], 3).tolist())
+    assert worst < 0.03
+    # Most of the image is a magenta surface in Cycles (red and blue lit, no green), and so in Troupe.
+    magenta = (cycles[..., 0] > 0.05) & (cycles[..., 1] < 0.02 * cycles[..., 0])
+    assert magenta.mean() > 0.5 and np.all(troupe[..., 1][magenta] < 0.02 * troupe[..., 0][magenta])

@@ -120,3 +120,46 @@ def test_a_time_limit_stops_sampling_after_the_first_round(tmp_path):
     image, meta = read_exr(exr)
     assert meta["timeLimit"] == np.float32(0.2) and 16 <= meta["meanSamples"] < 4096  # every pixel has its first round
     assert np.isfinite(image).all() and image.mean() > 0.01
+
+
+def _missing_texture_scene(tmp_path, flag=None):
+    """A plane whose diffuseColor reads a file that does not exist, under a white sky; `flag`, if given, is the
+    stage's own troupe:missingTextures."""
+    from pxr import Sdf
+    from test_environment_render import dome
+    from test_textures_render import bind, plane_stage, textured
+
+    stage = plane_stage(tmp_path, f"missing_{flag}.usda")
+    bind(stage, "/W/Plane", textured(stage, "/W/Lost", {"diffuseColor": dict(file=tmp_path / "gone.png")},
+                                     roughness=1.0, useSpecularWorkflow=1, specularColor=(0.0, 0.0, 0.0)))
+    dome(stage)
+    if flag is not None:
+        stage.SetDefaultPrim(stage.GetPrimAtPath("/W"))
+        stage.GetPrimAtPath("/W").CreateAttribute("troupe:missingTextures", Sdf.ValueTypeNames.Token).Set(flag)
+    stage.GetRootLayer().Save()
+    return stage.GetRootLayer().realPath
+
+
+def test_a_missing_texture_fails_naming_the_file_and_prim_unless_missing_textures_is_magenta(tmp_path, capsys,
+                                                                                              caplog):
+    scene, exr = _missing_texture_scene(tmp_path), tmp_path / "out.exr"
+    render = ["render", scene, "-o", str(exr), "--spp", "16", "--resolution", "16x16", "--actors", "1"]
+    assert main(render) == 2 and main([*render, "--missing-textures", "error"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "gone.png" in err and "/W/Lost" in err and "does not exist" in err and "Traceback" not in err
+    assert not exr.exists()
+    assert main([*render, "--missing-textures", "magenta"]) == 0
+    warned = [r.getMessage() for r in caplog.records if "gone.png" in r.getMessage()]
+    assert len(warned) == 1 and "/W/Lost" in warned[0] and "magenta" in warned[0]
+    image, _ = read_exr(exr)
+    # A white Lambertian plane under a sky of radiance 1 shows its albedo: here Cycles' magenta (1, 0, 1).
+    np.testing.assert_allclose(image.mean(axis=(0, 1)), [1.0, 0.0, 1.0], atol=0.03)
+
+
+def test_a_stage_that_asks_for_magenta_renders_it_and_error_overrides_it(tmp_path, capsys):
+    scene, exr = _missing_texture_scene(tmp_path, flag="magenta"), tmp_path / "out.exr"
+    render = ["render", scene, "-o", str(exr), "--spp", "4", "--resolution", "8x8", "--actors", "1"]
+    assert main(render) == 0
+    assert read_exr(exr)[0].mean(axis=(0, 1))[1] < 0.01  # no green: magenta
+    assert main([*render, "--missing-textures", "error"]) == 2
+    assert "gone.png" in capsys.readouterr().err

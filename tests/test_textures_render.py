@@ -348,3 +348,24 @@ def test_scenes_without_textures_carry_no_texture_arrays(tmp_path):
     scene = load(stage)
     assert scene.texcoords is None and scene.texture_texels is None and scene.material_textures is None
     assert scene.opacity_threshold is None
+
+
+def test_an_undecodable_image_reads_as_one_magenta_texel_when_the_loader_is_asked_to(tmp_path):
+    (tmp_path / "broken.png").write_bytes(b"not a png")
+    stage = plane_stage(tmp_path)
+    bind(stage, "/W/Plane", textured(stage, "/W/Broken", {"diffuseColor": dict(file=tmp_path / "broken.png"),
+                                                          "roughness": dict(file=tmp_path / "gone.exr",
+                                                                            output="r")}))
+    stage.GetRootLayer().Save()
+    from troupe.backend.scene.usd_loader import load_usd
+
+    scene = load_usd(stage.GetRootLayer().realPath, missing_textures="magenta")
+    # Both inputs read the one magenta texel: a single image of a single level, 1 × 1.
+    assert scene.texture_table.tolist() == [[1, 0, 1, 1]]
+    np.testing.assert_array_equal(scene.texture_texels, [[1.0, 0.0, 1.0, 1.0]])
+    warned = [w for w in scene.warnings if "magenta" in w]
+    assert len(warned) == 2 and all("/W/Broken" in w for w in warned)
+    assert any("broken.png" in w and "cannot be read" in w for w in warned)
+    assert any("gone.exr" in w and "does not exist" in w for w in warned)
+    with pytest.raises(SceneError, match=r"broken\.png.*/W/Broken"):
+        load_usd(stage.GetRootLayer().realPath, missing_textures="error")

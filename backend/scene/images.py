@@ -145,10 +145,19 @@ class ImageTable:
         with _opened(path, used_by) as source:
             resolved = _resolve(source.spec(), colour_space)
             digest = hashlib.sha256(content + b"\0" + resolved.encode()).hexdigest()
-            if digest not in self._index:
-                self._pyramids.append(mip_pyramid(_decode(source, path, resolved, used_by)))
-                self._index[digest] = len(self._digests)
-                self._digests.append(digest)
+            return self._held(digest, lambda: _decode(source, path, resolved, used_by))
+
+    def add_colour(self, rgba) -> int:
+        """The index of a 1 x 1 image of one linear RGBA colour (what stands in for an image that cannot be read)."""
+        texel = np.asarray(rgba, np.float32).reshape(1, 1, 4)
+        return self._held(hashlib.sha256(b"colour\0" + texel.tobytes()).hexdigest(), lambda: texel)
+
+    def _held(self, digest: str, image) -> int:
+        """The index of the image named `digest`, `image()` decoded and mip-mapped only when it is new."""
+        if digest not in self._index:
+            self._pyramids.append(mip_pyramid(image()))
+            self._index[digest] = len(self._digests)
+            self._digests.append(digest)
         return self._index[digest]
 
     def digest(self, index: int) -> str:

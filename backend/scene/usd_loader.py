@@ -32,6 +32,11 @@ one is):
   A stage with no light prim and nothing emitting is lit as usdview shows it, by a light from the camera (a distant
   light along the view, irradiance pi: a white surface facing the camera shows white), with a warning; unless its
   default prim says `troupe:defaultLight = false` (the Blender add-on's stages: Cycles renders such a scene black).
+* Missing textures: an image a UsdUVTexture or a DomeLight reads that is missing or cannot be decoded is an error
+  naming the file and the material (or light), unless the caller's `missing_textures` is "magenta" or, without
+  one, the default prim says `troupe:missingTextures = "magenta"` (a token; the Blender add-on's stages, since
+  Cycles renders such an image magenta): then the image is one magenta texel, linear (1, 0, 1) with alpha 1,
+  whatever reads it, with a warning naming the file and the material. "error" (or nothing authored) keeps the error.
 * Camera: the one the caller names (`camera=`, `troupe render --camera PRIM`), else the stage's render settings
   camera, else the first UsdGeom.Camera, else (with a warning) a free camera that frames the stage's bounds as
   usdview does when it opens a stage without a camera (`_StageReader._free_camera`). Focal length and apertures
@@ -63,7 +68,7 @@ from pxr import Sdf, Usd, UsdGeom, UsdLux, UsdRender, UsdShade
 from . import texture_bindings as layout
 from .scene_data import DISK, DISTANT, DOME, RAY_KINDS, RECT, SEEN_BY_ALL, SEEN_BY_CAMERA, SEEN_BY_SHADOW, SPHERE, \
     Camera, SceneData
-from .usd_textures import StageTextures, texture_source
+from .usd_textures import MISSING_MODES, MISSING_RGBA, StageTextures, texture_source
 
 log = logging.getLogger(__name__)
 
@@ -103,11 +108,13 @@ class SceneError(ValueError):
     """A scene that cannot be rendered correctly; the message names the file and, where there is one, the prim."""
 
 
-def load_usd(path: str | Path, camera: str | None = None) -> SceneData:
+def load_usd(path: str | Path, camera: str | None = None, missing_textures: str | None = None) -> SceneData:
     """Open a .usda/.usdc/.usdz file, payloads loaded, and convert it; raises `SceneError` naming the file.
 
     `camera` is the path of the UsdGeom.Camera to render through; without it the render settings' camera, else the
-    first camera, else a free camera framing the stage's bounds (see `_StageReader._camera`)."""
+    first camera, else a free camera framing the stage's bounds (see `_StageReader._camera`). `missing_textures`,
+    "error" or "magenta", says what an image that cannot be read does; None: what the stage's
+    `troupe:missingTextures` says, else "error" (the module docstring has the details)."""
     path = Path(path)
     if not path.is_file():
         raise SceneError(f"{path}: no such file")
@@ -117,13 +124,14 @@ def load_usd(path: str | Path, camera: str | None = None) -> SceneData:
         raise SceneError(f"{path}: cannot be read as USD: {exc}") from exc
     if stage is None:
         raise SceneError(f"{path}: cannot be read as USD")
-    return load_stage(stage, str(path), camera=camera)
+    return load_stage(stage, str(path), camera=camera, missing_textures=missing_textures)
 
 
-def load_stage(stage: Usd.Stage, name: str, camera: str | None = None) -> SceneData:
+def load_stage(stage: Usd.Stage, name: str, camera: str | None = None,
+               missing_textures: str | None = None) -> SceneData:
     """Convert an open stage (for example one built in memory by the Blender add-on); `name` is used in messages,
-    `camera` is as for `load_usd`."""
-    return _StageReader(stage, name, camera=camera).read()
+    `camera` and `missing_textures` are as for `load_usd`."""
+    return _StageReader(stage, name, camera=camera, missing_textures=missing_textures).read()
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -142,7 +150,7 @@ class _MeshGeometry:
 
 
 class _StageReader:
-    def __init__(self, stage: Usd.Stage, name: str, camera: str | None = None):
+    def __init__(self, stage: Usd.Stage, name: str, camera: str | None = None, missing_textures: str | None = None):
         self.stage = stage
         self.name = name
         self.camera_path = camera  # a camera prim's path that overrides the usual choice
@@ -156,7 +164,7 @@ class _StageReader:
         self.tri_chunks, self.normal_chunks, self.material_chunks, self.sided_chunks = [], [], [], []
         self.st_chunks: list[np.ndarray | None] = []  # per mesh chunk: its triangles' st, None where none is read
         self.visibility_chunks: list[np.ndarray] = []  # per mesh chunk: its triangles' SEEN_BY_* bits
-        self.textures = StageTextures(self.warn, self.time)
+        self.textures = StageTextures(self.warn, self.time, missing=self._missing_textures(missing_textures))
         self.cut_away: set[int] = set()  # material rows a cut-out masks away entirely
         self.lights: list[tuple[int, np.ndarray, np.ndarray, tuple[float, float]]] = []
         self.light_visibility: list[int] = []
@@ -692,7 +700,10 @@ class _StageReader:
         try:
             image = read_image(file, "auto", used_by=f"DomeLight {path}")
         except ImageError as err:
-            raise SceneError(str(err)) from None
+            if self.textures.missing != "magenta":
+                raise SceneError(str(err)) from None
+            self.warn(f"{err}; rendered magenta, as Cycles renders an image it cannot read")
+            image = np.array(MISSING_RGBA, np.float32).reshape(1, 1, 4)
         world_from_map = np.asarray(rigid, np.float64).T[:3, :3]
         self.environment = (np.ascontiguousarray(image[..., :3]), world_from_map)
         return True
@@ -856,6 +867,23 @@ class _StageReader:
         default = self.stage.GetDefaultPrim()
         attribute = default.GetAttribute("troupe:defaultLight") if default else None
         return not (attribute and attribute.Get(self.time) is False)
+
+    def _missing_textures(self, asked: str | None) -> str:
+        """The caller's choice for images that cannot be read, else the default prim's troupe:missingTextures."""
+        if asked is not None:
+            if asked not in MISSING_MODES:
+                raise ValueError(f"missing_textures {asked!r} is none of {', '.join(MISSING_MODES)}")
+            return asked
+        default = self.stage.GetDefaultPrim()
+        attribute = default.GetAttribute("troupe:missingTextures") if default else None
+        authored = attribute.Get(self.time) if attribute else None
+        if authored is None:
+            return "error"
+        if str(authored) not in MISSING_MODES:
+            self.warn(f"{default.GetPath()}: troupe:missingTextures {str(authored)!r} is none of "
+                      f"{', '.join(MISSING_MODES)}; an image that cannot be read is an error")
+            return "error"
+        return str(authored)
 
     def _add_camera_light(self, camera: Camera) -> None:
         """usdview's default lighting for a stage with no light at all: a light from the camera (Storm's camera

@@ -7,8 +7,11 @@ A UsdPreviewSurface input connected (directly, or through the material's interfa
 `st` when nothing is connected), through a `UsdTransform2d` (scale, then rotation in degrees, then translation) if
 there is one. Images inside a .usdz package are read from the package.
 
-An image that cannot be read is an error naming the file and the material; a UDIM set (`<UDIM>` in the path) or an
-st from another kind of node gets a warning and the input keeps its own value.
+An image that cannot be read (missing, or not decodable) is an error naming the file and the material, unless the
+stage's textures are read with `missing="magenta"` (the loader's `missing_textures`): then it is read as one
+magenta texel, linear (1, 0, 1) with alpha 1, with a warning naming the file and the material, as Cycles renders an
+image it cannot load. A UDIM set (`<UDIM>` in the path) or an st from another kind of node gets a warning and the
+input keeps its own value.
 """
 from __future__ import annotations
 
@@ -22,6 +25,11 @@ from pxr import Sdf, Usd, UsdShade
 from . import texture_bindings as layout
 
 DEFAULT_VARNAME = "st"
+MISSING_MODES = ("error", "magenta")
+# Cycles' IMAGE_TEXTURE_MISSING_RGBA. Cycles gives it to whatever reads the Image Texture, a Normal Map node too
+# (which then tilts the normal towards tangent-space (1, -1, 1)); Troupe does the same rather than a flat normal,
+# so that F12 of a scene with a missing normal map still looks like Cycles' render of it.
+MISSING_RGBA = (1.0, 0.0, 1.0, 1.0)
 
 
 def texture_source(shader_input: UsdShade.Input):
@@ -50,8 +58,10 @@ def _value(shader: UsdShade.Shader, name: str, fallback, time):
 class StageTextures:
     """The texture bindings of a stage's materials, and the images they read."""
 
-    def __init__(self, warn, time):
-        self.warn, self.time = warn, time
+    def __init__(self, warn, time, missing: str = "error"):
+        if missing not in MISSING_MODES:
+            raise ValueError(f"missing textures {missing!r} is none of {', '.join(MISSING_MODES)}")
+        self.warn, self.time, self.missing = warn, time, missing
         self._images = None
         self.bindings: dict[int, dict[int, np.ndarray]] = {}  # material row -> channel -> binding row
         self.varnames: dict[int, str] = {}  # material row -> the st primvar its textures read
@@ -112,16 +122,22 @@ class StageTextures:
             return None
         from .images import ImageError
 
-        resolved = asset.resolvedPath
-        if not resolved:
-            raise ImageError(f"{authored} (used by {material_name}): the file does not exist")
         colour_space = str(_value(shader, "sourceColorSpace", "auto", self.time))
         if colour_space not in ("auto", "sRGB", "raw"):
             self.warn(f"{material_name}: sourceColorSpace {colour_space!r} of {shader.GetPath()} is not known; auto "
                       "is used")
             colour_space = "auto"
-        with _local_file(resolved) as path:
-            return self.images.add(path, colour_space, used_by=f"{material_name}, {shader.GetPath()}")
+        used_by = f"{material_name}, {shader.GetPath()}"
+        try:
+            if not asset.resolvedPath:
+                raise ImageError(f"{authored} (used by {used_by}): the file does not exist")
+            with _local_file(asset.resolvedPath, used_by) as path:
+                return self.images.add(path, colour_space, used_by=used_by)
+        except ImageError as err:
+            if self.missing != "magenta":
+                raise
+            self.warn(f"{err}; rendered magenta, as Cycles renders an image it cannot read")
+            return self.images.add_colour(MISSING_RGBA)
 
     def _st(self, material_name: str, shader: UsdShade.Shader):
         """(varname, st_map) of the texture's coordinates, or None (warned) when they come from elsewhere."""
@@ -156,8 +172,8 @@ def _source_shader(shader_input) -> UsdShade.Shader | None:
 class _local_file:
     """A resolved asset as a file OpenImageIO can open: the file itself, or a package member copied out."""
 
-    def __init__(self, resolved: str):
-        self.resolved = resolved
+    def __init__(self, resolved: str, used_by: str):
+        self.resolved, self.used_by = resolved, used_by
         self._folder = None
 
     def __enter__(self) -> Path:
@@ -169,7 +185,7 @@ class _local_file:
         if data is None:
             from .images import ImageError
 
-            raise ImageError(f"{self.resolved}: not found in the package")
+            raise ImageError(f"{self.resolved} (used by {self.used_by}): not found in the package")
         self._folder = tempfile.TemporaryDirectory(prefix="troupe-usdz-")
         path = Path(self._folder.name) / Path(member).name
         path.write_bytes(bytes(data))
