@@ -5,7 +5,8 @@
 #   Python packages into .venv: the project with its test and cluster extras, and the anchors it is measured
 #   against (Mitsuba 3, Blender's bpy module with Cycles, Radiance via pyradiance).
 #   .venv-bpy53 (scripts/setup-bpy53.sh): Python 3.13 with bpy 5.3, where tests/test_blender_bpy53.py runs the
-#   add-on's bpy tests again.
+#   add-on's bpy tests again; .venv-bpy42 (scripts/setup-bpy42.sh): Python 3.11 with bpy 4.2, where
+#   tests/test_blender_extension_42.py installs the extension on Blender 4.2.
 # Extra arguments go to pytest, e.g. `scripts/test.sh -m "not slow"`.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -24,5 +25,6 @@ bash scripts/setup.sh
 # One resolution for everything, so that bpy's numpy pin holds for the whole environment.
 .venv/bin/python -m pip install -q -e ".[test,cluster]" -r scripts/test-requirements.txt
 bash scripts/setup-bpy53.sh
+bash scripts/setup-bpy42.sh
 export DRJIT_LIBLLVM_PATH=${DRJIT_LIBLLVM_PATH:-/usr/lib/x86_64-linux-gnu/libLLVM-19.so}
 exec .venv/bin/python -m pytest "$@"

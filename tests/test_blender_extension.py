@@ -89,13 +89,13 @@ def read_manifest(path: Path) -> dict:
         return tomllib.loads(archive.read("blender_manifest.toml").decode())
 
 
-def run_in_fresh_home(script: str, home: Path, *args) -> subprocess.CompletedProcess:
+def run_in_fresh_home(script: str, home: Path, *args, python: str = sys.executable) -> subprocess.CompletedProcess:
     home.mkdir()
     env = {k: v for k, v in os.environ.items() if not k.startswith(("BLENDER_USER_", "XDG_CONFIG_HOME"))}
     env["HOME"] = str(home)
     path = home / "script.py"
     path.write_text(script)
-    return subprocess.run([sys.executable, str(path), *map(str, args)], env=env, capture_output=True, text=True,
+    return subprocess.run([python, str(path), *map(str, args)], env=env, capture_output=True, text=True,
                           timeout=600)
 
 
@@ -226,9 +226,15 @@ def test_the_extension_for_this_python_installs_registers_troupe_and_renders(zip
     image = tmp_path / "render.exr"
     home = tmp_path / "home"
     done = run_in_fresh_home(INSTALL + RENDER, home, zips[PYTHON, "linux-x64"], image)
+    installed_and_denoised(done, home, PYTHON, image)
+
+
+def installed_and_denoised(done: subprocess.CompletedProcess, home: Path, python: str, image: Path) -> None:
+    """Assert that INSTALL + RENDER installed the zip with its wheels under `home`, registered the engine and
+    rendered `image` denoised by the zip's own pyoidn."""
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
     assert "ENGINE-MODULES ['bl_ext.user_default.troupe.engine']" in done.stdout
-    site = next((home / ".config" / "blender").glob(f"*/extensions/.local/lib/python{PYTHON}/site-packages"))
+    site = next((home / ".config" / "blender").glob(f"*/extensions/.local/lib/python{python}/site-packages"))
     assert {"embreex", "llvmlite", "msgpack", "numba", "troupe", "pyoidn", "cffi"} <= {p.name for p in site.iterdir()}
     assert f"DENOISED-BY {site / 'pyoidn' / '__init__.py'}" in done.stdout
     import OpenEXR
