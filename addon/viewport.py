@@ -169,12 +169,28 @@ def steady_normals(previous, scene):
     return replace(scene, normals=old)
 
 
-def display_rgba(rgb: np.ndarray) -> np.ndarray:
+def display_rgba(rgb: np.ndarray, region: tuple[int, int, int, int] | None = None) -> np.ndarray:
     """A (h, w, 3) image as the texture's (h, w, 4) RGBA, rows from the bottom as OpenGL's, values clamped to what
-    a half float holds (a firefly above 65504 would become infinity) and never NaN."""
+    a half float holds (a firefly above 65504 would become infinity) and never NaN. With a render `region` (x0, y0,
+    x1, y1, rows from the top), the pixels outside it are transparent black: the viewport shows through there."""
     rgba = np.ones((*rgb.shape[:2], 4), np.float32)
     rgba[..., :3] = np.nan_to_num(rgb[::-1], nan=0.0, posinf=HALF_MAX, neginf=0.0).clip(0.0, HALF_MAX)
+    if region is not None:
+        x0, y0, x1, y1 = region
+        inside = np.zeros(rgb.shape[:2], bool)
+        inside[y0:y1, x0:x1] = True
+        rgba[~inside[::-1]] = 0.0
     return rgba
+
+
+def border_pixels(border: tuple, width: int, height: int) -> tuple[int, int, int, int] | None:
+    """A render border, fractions (x0, y0, x1, y1) of the view with rows from the top, as the pixels of a
+    `width` × `height` image (at least one); None without a border."""
+    if not border:
+        return None
+    x0, y0, x1, y1 = (int(round(f * size)) for f, size in zip(border, (width, height, width, height)))
+    x0, y0 = min(max(x0, 0), width - 1), min(max(y0, 0), height - 1)
+    return x0, y0, min(max(x1, x0 + 1), width), min(max(y1, y0 + 1), height)
 
 
 def resized(image: np.ndarray, width: int, height: int) -> np.ndarray:
@@ -196,7 +212,8 @@ class ProgressivePasses:
                  round_paths: int = ROUND_PATHS, superseded: Callable[[], bool] = lambda: False,
                  on_pass: Callable[[object, int], None] = lambda rasterizer, samples: None,
                  noise_threshold: float | None = None, min_samples: int = 1, time_limit: float = 0.0,
-                 clock: Callable[[], float] = time.perf_counter):
+                 clock: Callable[[], float] = time.perf_counter, region: tuple[int, int, int, int] | None = None):
+        from troupe.backend.frame.adaptive import region_tiles
         from troupe.backend.frame.master import SAMPLES_PER_UNIT
 
         self.settings, self.targets, self.tile, self.frame = settings, targets, tile, frame
@@ -204,10 +221,9 @@ class ProgressivePasses:
         self.superseded, self.on_pass = superseded, on_pass
         self.noise_threshold, self.min_samples = noise_threshold, min_samples
         self.time_limit, self._clock, self._started = time_limit, clock, clock()
-        w, h = settings.width, settings.height
-        # The tiles still sampled: with a noise threshold, those whose error is above it (see _converged).
-        self.tiles = [(x0, y0, min(x0 + tile, w), min(y0 + tile, h)) for y0 in range(0, h, tile)
-                      for x0 in range(0, w, tile)]
+        # The tiles still sampled (clipped to a render `region`): with a noise threshold, those whose error is
+        # above it (see _converged).
+        self.tiles = region_tiles(settings, region, tile)
         self.converged: list[tuple[int, int, int, int]] = []
         self.passes = 0  # passes complete
         self._pending: list = []  # the current pass's units not issued yet
@@ -284,6 +300,7 @@ class ViewState:
     window_matrix: tuple
     perspective: bool
     camera_zoom_offset: tuple = ()  # looking through the camera: its frame's zoom and offset in the region
+    border: tuple = ()  # a render region: fractions (x0, y0, x1, y1) of the view, rows from the top; () for none
 
     @classmethod
     def of(cls, context) -> ViewState:
@@ -291,10 +308,46 @@ class ViewState:
         through_camera = data.view_perspective == "CAMERA"
         return cls(region.width, region.height, tuple(v for row in data.view_matrix for v in row),
                    tuple(v for row in data.window_matrix for v in row), bool(data.is_perspective),
-                   (data.view_camera_zoom, *data.view_camera_offset) if through_camera else ())
+                   (data.view_camera_zoom, *data.view_camera_offset) if through_camera else (),
+                   view_border(context, through_camera))
 
     def camera(self, width: int, height: int):
         return camera_from_view(self.view_matrix, self.window_matrix, self.perspective, width, height)
+
+
+def view_border(context, through_camera: bool) -> tuple:
+    """The viewport's render region as Cycles takes it: looking through the camera, the scene's Render Region
+    (Output › Format) within the camera's frame; otherwise the 3D view's own (View › Render Region, Ctrl B).
+    Fractions (x0, y0, x1, y1) of the view with rows from the top, or () for none."""
+    region, space = context.region, context.space_data
+    if through_camera:
+        render = context.scene.render
+        frame = camera_frame(context) if render.use_border else None
+        if frame is None:
+            return ()
+        fx0, fy0, fx1, fy1 = frame
+        x0, x1 = fx0 + render.border_min_x * (fx1 - fx0), fx0 + render.border_max_x * (fx1 - fx0)
+        bottom, top = fy0 + render.border_min_y * (fy1 - fy0), fy0 + render.border_max_y * (fy1 - fy0)
+    elif getattr(space, "use_render_border", False):
+        x0, x1 = space.render_border_min_x * region.width, space.render_border_max_x * region.width
+        bottom, top = space.render_border_min_y * region.height, space.render_border_max_y * region.height
+    else:
+        return ()
+    return x0 / region.width, 1.0 - top / region.height, x1 / region.width, 1.0 - bottom / region.height
+
+
+def camera_frame(context) -> tuple[float, float, float, float] | None:
+    """Where the scene camera's frame lies in the 3D view, in the region's pixels from its bottom left."""
+    from bpy_extras.view3d_utils import location_3d_to_region_2d
+
+    scene, camera = context.scene, context.scene.camera
+    if camera is None:
+        return None
+    corners = [camera.matrix_world @ v for v in camera.data.view_frame(scene=scene)]
+    points = [location_3d_to_region_2d(context.region, context.region_data, c) for c in corners]
+    if any(p is None for p in points):
+        return None
+    return min(p.x for p in points), min(p.y for p in points), max(p.x for p in points), max(p.y for p in points)
 
 
 @dataclass(frozen=True)
@@ -473,11 +526,12 @@ class ViewportRenderer:
                 self._pass_done(request, settings, film, samples, features)
 
         scene = replace(request.scene, camera=request.view.camera(settings.width, settings.height))
-        adaptive = {} if full is None else {"noise_threshold": full.noise_threshold,
-                                            "min_samples": full.min_samples, "time_limit": full.time_limit}
+        region = border_pixels(request.view.border, settings.width, settings.height)
+        limits = {} if full is None else {"noise_threshold": full.noise_threshold, "min_samples": full.min_samples,
+                                          "time_limit": full.time_limit}
         planner = ProgressivePasses(settings, targets, round_paths=self.round_paths,
                                     superseded=lambda: self._superseded(request.generation), on_pass=on_pass,
-                                    **adaptive)
+                                    region=region, **limits)
         self.counters["renders"] += 1
         result = self.backend.render(scene, settings, planner=planner, on_tile=on_tile)
         self.last_placed = sorted({*self.last_placed, *result.placed})
@@ -505,7 +559,8 @@ class ViewportRenderer:
         self._publish(request, film, samples)
 
     def _publish(self, request: _Request, film: np.ndarray, samples: int) -> None:
-        self._show(ViewportImage(display_rgba(film), samples, request.generation, request.scene_version,
+        region = border_pixels(request.view.border, film.shape[1], film.shape[0])
+        self._show(ViewportImage(display_rgba(film, region), samples, request.generation, request.scene_version,
                                  time.time()))
 
     def _show(self, image: ViewportImage | None) -> None:

@@ -129,11 +129,47 @@ def test_view_state_reads_the_regions_matrices_and_compares_exactly():
     region = SimpleNamespace(width=96, height=64)
     data = SimpleNamespace(view_matrix=view.tolist(), window_matrix=window.tolist(), is_perspective=True,
                            view_perspective="CAMERA", view_camera_zoom=0.0, view_camera_offset=(0.0, 0.0))
-    state = ViewState.of(SimpleNamespace(region=region, region_data=data))
-    assert state == ViewState.of(SimpleNamespace(region=region, region_data=data))
+    scene = SimpleNamespace(render=SimpleNamespace(use_border=False))
+    context = SimpleNamespace(region=region, region_data=data, scene=scene, space_data=SimpleNamespace())
+    state = ViewState.of(context)
+    assert state == ViewState.of(context) and state.border == ()
     data.view_camera_offset = (0.1, 0.0)  # the camera frame moved within the region
-    assert ViewState.of(SimpleNamespace(region=region, region_data=data)) != state
+    assert ViewState.of(context) != state
     assert state.camera(48, 32).resolution == (48, 32)
+
+
+def test_a_views_own_render_region_is_its_border_in_fractions_rows_from_the_top():
+    view, window = blender_view()
+    region = SimpleNamespace(width=96, height=64)
+    data = SimpleNamespace(view_matrix=view.tolist(), window_matrix=window.tolist(), is_perspective=True,
+                           view_perspective="PERSP")
+    space = SimpleNamespace(use_render_border=True, render_border_min_x=0.25, render_border_max_x=0.75,
+                            render_border_min_y=0.5, render_border_max_y=1.0)
+    state = ViewState.of(SimpleNamespace(region=region, region_data=data, scene=None, space_data=space))
+    assert state.border == (0.25, 0.0, 0.75, 0.5)  # Blender's y runs up: the top half of the view
+    assert viewport.border_pixels(state.border, 96, 64) == (24, 0, 72, 32)
+    assert viewport.border_pixels(state.border, 12, 8) == (3, 0, 9, 4)  # a start-resolution pass's
+    space.use_render_border = False
+    assert ViewState.of(SimpleNamespace(region=region, region_data=data, scene=None, space_data=space)).border == ()
+
+
+def test_a_viewport_render_region_traces_only_its_pixels_bitwise_the_whole_views_there():
+    whole = render_to_the_end(OPTIONS)[1].rgba
+    bordered = replace(looking_down(), border=(0.25, 0.125, 0.75, 0.625))  # pixels 16..47, 6..29 of 64 × 48
+    renderer = ViewportRenderer(LocalEngine(actors=2), lambda: None)
+    try:
+        renderer.set_scene(tiny_scene(), 1)
+        renderer.set_options(OPTIONS)
+        renderer.set_view(bordered)
+        wait_for(finished(renderer), renderer=renderer)
+        region = renderer.latest().rgba[::-1]  # rows from the top
+    finally:
+        renderer.stop()
+    whole = whole[::-1]
+    assert np.array_equal(region[6:30, 16:48], whole[6:30, 16:48])
+    outside = np.ones(region.shape[:2], bool)
+    outside[6:30, 16:48] = False
+    assert not region[outside].any() and whole[outside][..., :3].mean() > 0  # transparent black around it
 
 
 # --- passes, resolutions and the texture ----------------------------------------------------------------------
