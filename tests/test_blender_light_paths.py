@@ -178,3 +178,29 @@ def test_a_transparent_film_has_cycles_alpha_region_by_region(tmp_path):
     assert (image[..., :3][image[..., 3] == 0.0] == 0.0).all()
     opaque = cycles_alpha[:, 0] > 0.95
     np.testing.assert_allclose(regions(image[..., :3])[opaque], regions(reference[..., :3])[opaque], rtol=0.05)
+
+
+@pytest.mark.slow
+def test_a_transparent_limit_of_1_ends_camera_paths_behind_the_first_cut_out_as_in_cycles(tmp_path):
+    """Three leaf cards one behind another: where the camera looks past the leaves' discs it crosses the masked
+    part of each card, three transparent bounces; with a limit of 1 the path ends at the second card, black there
+    in both renderers, and the control (Cycles' default of 8) sees the sky and floor behind all three. With a
+    transparent film, the cards' masked parts let alpha through as Cycles' do."""
+    from test_blender_textures import cut_out, leaf, plane
+
+    scene = _white_floor_and_ball((64, 48), (0, 6, 0.5))
+    leaf_material = cut_out("Leaf", leaf(tmp_path / "leaf.png"))
+    for depth in (0.0, 0.6, 1.2):
+        plane(2.4, location=(0, depth, 1.2), rotation_deg=(90, 0, 0), material=leaf_material)
+    add_camera((0, -3.5, 1.2), (90, 0, 0), lens=30.0)
+    add_light("SUN", energy=3.0, rotation_deg=(-30, 0, 0), angle=0.0)
+    _constant_world((0.5, 0.6, 0.7))
+    reference, image = cycles_and_troupe(scene, tmp_path, samples=128, transparent_max_bounces=1)
+    assert worst_region(image, reference, floor=0.05) < 0.05
+    _, unlimited = cycles_and_troupe(scene, tmp_path, samples=64, transparent_max_bounces=8)
+    assert worst_region(unlimited, reference, floor=0.05) > 0.3
+    # With a transparent film, the sky seen past the leaves through the cards' masked parts is alpha 0, as Cycles'.
+    film, image = cycles_and_troupe(scene, tmp_path, samples=64, transparent=True)
+    alpha, cycles_alpha = regions(image[..., 3:]), regions(film[..., 3:])
+    assert cycles_alpha.min() < 0.05 and 0.3 < cycles_alpha.mean() < 0.95
+    assert np.abs(alpha - cycles_alpha).max() < 0.01

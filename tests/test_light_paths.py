@@ -115,14 +115,15 @@ def two_sheets_under_the_sky(tmp_path):
     return load(stage)
 
 
-def test_a_transparent_limit_of_0_lets_a_path_through_one_sheet_and_1_through_two(tmp_path):
-    # Cycles' transparent limit N ends a path at the surface after its (N + 1)-th transparent pass: with 0 the
-    # second sheet is that surface, and only the first sheet's reflection of the sky is left.
+def test_a_transparent_limit_of_0_or_1_lets_a_path_through_one_sheet_and_2_through_two(tmp_path):
+    # Cycles' transparent limit N ends a path at the surface after its N-th transparent pass (0 as 1): with 0 or 1
+    # the second sheet is that surface, and only the first sheet's reflection of the sky is left.
     scene = two_sheets_under_the_sky(tmp_path)
     free = mean(trace(scene, resolution=(8, 8), max_depth=8))
     assert free.mean() == pytest.approx(1.0, abs=1e-6)
-    assert mean(trace(scene, resolution=(8, 8), max_depth=8, transparent_bounces=0)).mean() < 0.2
-    assert mean(trace(scene, resolution=(8, 8), max_depth=8, transparent_bounces=1)).mean() > 0.9
+    for limit in (0, 1):
+        assert mean(trace(scene, resolution=(8, 8), max_depth=8, transparent_bounces=limit)).mean() < 0.2
+    assert mean(trace(scene, resolution=(8, 8), max_depth=8, transparent_bounces=2)).mean() > 0.9
 
 
 def card_over_floor(tmp_path, floor=True):
@@ -140,9 +141,11 @@ def test_a_transparent_limit_counts_a_cut_outs_masked_part_as_a_pass(tmp_path):
     scene = card_over_floor(tmp_path)
     free = mean(trace(scene, resolution=(16, 16), spp=4, max_depth=2))
     assert np.abs(free[:, :7] - 0.8).max() < 1e-4  # the lit floor through the card's masked half
-    # With no pass to spare past the card, the floor behind it is the path's last surface: it adds no light.
-    assert mean(trace(scene, resolution=(16, 16), spp=4, max_depth=2, transparent_bounces=0)).max() == 0.0
-    assert np.array_equal(trace(scene, resolution=(16, 16), spp=4, max_depth=2, transparent_bounces=1).sums,
+    # With a limit of 0 or 1 (Cycles' 0 and 1 alike), the floor behind the card is the surface after the path's
+    # last pass: it adds no light; with 2 the path goes on from the floor as without a limit.
+    for limit in (0, 1):
+        assert mean(trace(scene, resolution=(16, 16), spp=4, max_depth=2, transparent_bounces=limit)).max() == 0.0
+    assert np.array_equal(trace(scene, resolution=(16, 16), spp=4, max_depth=2, transparent_bounces=2).sums,
                           trace(scene, resolution=(16, 16), spp=4, max_depth=2).sums)
 
 

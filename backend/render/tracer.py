@@ -91,7 +91,7 @@ class PathTracer:
         any_sheet = bool(((self.materials[used, surface.THIN] > 0) & transmits).any())
         bounce_limits = [kernel.NO_LIMIT if n < 0 else n for n in (
             settings.diffuse_bounces, settings.glossy_bounces, settings.transmission_bounces,
-            settings.transparent_bounces)]
+            transparent_count(settings.transparent_bounces))]
         self.options = np.array([settings.width, settings.seed, 0, SAMPLERS[settings.sampler], settings.max_depth,
                                  STRATEGIES[strategy], settings.features, any_specular,
                                  bool(self.lights) and strategy != "bsdf", any_cutout, any_sheet,
@@ -184,6 +184,14 @@ class PathTracer:
             tile.alpha = alpha
         tile.seconds = time.perf_counter() - start
         return tile
+
+
+def transparent_count(limit: int) -> int:
+    """The kernel's count for Cycles' transparent limit: the kernel ends a path at the surface after its
+    (count + 1)-th transparent pass, Cycles at the surface after its `limit`-th, 0 counting as 1 (measured through
+    Blender against Cycles 5.0: tests/test_blender_light_paths.py), where its other limits allow one bounce more
+    than they say."""
+    return limit if limit < 0 else max(limit, 1) - 1
 
 
 def _limits_bind(settings: RenderSettings, transparent_surfaces: bool) -> bool:
