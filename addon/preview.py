@@ -96,8 +96,7 @@ class PreviewSession:
         return self.backend
 
     def stats(self) -> dict:
-        return {**self.counters, "last": self.last,
-                "pids": [] if self.backend is None else list(self.backend.pids)}
+        return {**self.counters, "last": self.last}
 
     def close(self) -> None:
         with self.lock:

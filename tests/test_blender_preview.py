@@ -5,6 +5,7 @@ per thumbnail, a superseded preview ended between rounds, and no actor left once
 tests/test_blender_viewport_gui.py shows the same previews in Blender's window."""
 from __future__ import annotations
 
+import multiprocessing
 import os
 import subprocess
 import sys
@@ -107,16 +108,20 @@ def test_a_world_preview_is_troupes_and_shows_the_worlds_colour_as_cycles():
     assert troupe[..., 2].mean() > 1.5 * troupe[..., 0].mean()  # the world's blue, through the view transform
 
 
+def actor_pids() -> list[int]:
+    """This process's live multiprocessing children: the preview engine's actors (no other engine runs here)."""
+    return sorted(p.pid for p in multiprocessing.active_children())
+
+
 def test_previews_share_one_warm_engine_and_start_no_actors_per_thumbnail():
     generate_preview(material("First", (0.5, 0.5, 0.5)))
-    first = preview.preview().stats()
-    assert len(first["pids"]) == preview.PREVIEW_ACTORS
+    first, actors = preview.preview().stats(), actor_pids()
+    assert len(actors) == preview.PREVIEW_ACTORS
     for index in range(3):
         generate_preview(material(f"Thumbnail {index}", (0.2 * index, 0.5, 0.5)))
     later = preview.preview().stats()
     assert later["finished"] == first["finished"] + 3
-    assert later["pids"] == first["pids"] and later["engines_made"] == first["engines_made"] == 1
-    assert all(os.path.exists(f"/proc/{pid}") for pid in later["pids"])
+    assert actor_pids() == actors and later["engines_made"] == first["engines_made"] == 1
 
 
 class _SupersededAfterFirstPass:
@@ -155,7 +160,7 @@ class SupersededPreviewEngine(bpy.types.RenderEngine):
 
 def test_a_superseded_preview_ends_between_rounds_and_keeps_the_actors():
     generate_preview(material("Warm up", (0.5, 0.5, 0.5)))
-    before = preview.preview().stats()
+    before, actors = preview.preview().stats(), actor_pids()
     bpy.utils.register_class(SupersededPreviewEngine)
     try:
         generate_preview(material("Edited", (0.5, 0.2, 0.5)), engine=SupersededPreviewEngine.bl_idname)
@@ -164,12 +169,12 @@ def test_a_superseded_preview_ends_between_rounds_and_keeps_the_actors():
     after = preview.preview().stats()
     assert SupersededPreviewEngine.last.results == 1  # the first pass was shown, and nothing after it
     assert after["superseded"] == before["superseded"] + 1 and after["finished"] == before["finished"]
-    assert after["pids"] == before["pids"]  # ended between rounds: the actors were not stopped
+    assert actor_pids() == actors  # ended between rounds: the actors were not stopped
     assert SupersededPreviewEngine.last.seconds < 5.0
 
 
 QUIT_AFTER_A_PREVIEW = """
-import time, bpy, troupe.addon
+import multiprocessing, time, bpy, troupe.addon
 from troupe.addon import preview
 troupe.addon.register()
 bpy.context.scene.render.engine = "TROUPE"
@@ -179,7 +184,7 @@ with bpy.context.temp_override(id=made):
     bpy.ops.ed.lib_id_generate_preview()
 while not preview.preview().stats()["finished"]:
     time.sleep(0.05)
-print("PIDS", *preview.preview().stats()["pids"], flush=True)
+print("PIDS", *(p.pid for p in multiprocessing.active_children()), flush=True)
 """
 
 
