@@ -1,5 +1,5 @@
 """Material and world previews through Blender's preview render (the job behind the Preview panels and the
-thumbnails; `ed.lib_id_generate_preview` runs it without an interface): Troupe renders them with one warm engine,
+thumbnails; `ID.asset_generate_preview` runs it without an interface): Troupe renders them with one warm engine,
 with Cycles' alpha (Blender's preview floor is see-through to the camera), the material's colour, no actors started
 per thumbnail, a superseded preview ended between rounds, and no actor left once Blender exits.
 tests/test_blender_viewport_gui.py shows the same previews in Blender's window."""
@@ -37,9 +37,8 @@ def generate_preview(datablock, engine: str = "TROUPE", seconds: float = 180) ->
     for STEADY_SECONDS."""
     bpy.context.scene.render.engine = engine
     ended = _previews_ended()
-    datablock.asset_mark()  # the preview operator renders assets
-    with bpy.context.temp_override(id=datablock):
-        assert bpy.ops.ed.lib_id_generate_preview() == {"FINISHED"}
+    datablock.asset_mark()  # Blender renders an asset's preview on request
+    datablock.asset_generate_preview()
     deadline = time.monotonic() + seconds
     last, steady_since = None, time.monotonic()
     while True:
@@ -180,8 +179,7 @@ troupe.addon.register()
 bpy.context.scene.render.engine = "TROUPE"
 made = bpy.data.materials.new("Exit")
 made.asset_mark()
-with bpy.context.temp_override(id=made):
-    bpy.ops.ed.lib_id_generate_preview()
+made.asset_generate_preview()
 while not preview.preview().stats()["finished"]:
     time.sleep(0.05)
 print("PIDS", *(p.pid for p in multiprocessing.active_children()), flush=True)
