@@ -24,6 +24,7 @@ from engine_doubles import PatternTracer, tiny_scene
 from test_frame_protocol import SETTINGS, Troupe, render
 from test_protocol import frame
 from troupe.backend.frame.master import Master, plan_frame
+from troupe.backend.frame.ownership import region_to_wire, units_to_array
 from troupe.backend.frame.payloads import scene_digest, settings_to_wire, unit_to_wire
 from troupe.backend.frame.rendering_actor import RenderingActor
 from troupe.backend.render.work import WorkUnit
@@ -45,13 +46,23 @@ NAMES = ("actor-0", "actor-1", "actor-2", "master", "host", "rogue", "", "actor-
 
 
 def recorded_messages() -> list[Message]:
-    """Every message of one clean three-actor frame (so steals too), and the types a frame does not send."""
+    """Every message of one clean three-actor frame (so steals too), and the types a frame does not send: errors,
+    and the rasterizer owners' (a three-actor frame has none), made here as an owner's frame would send them."""
     troupe = Troupe(3, seed=2)
     troupe.start()
     troupe.run()
     recorded = [msg for _, msg in troupe.log]
-    assert {m.type for m in recorded} >= set(MessageType) - {M.ERROR, M.FRAME_DONE, M.SHUTDOWN, M.COMPILING}
+    owners = {M.OWNERSHIP, M.TILE_DONE, M.REGION}
+    assert {m.type for m in recorded} >= set(MessageType) - {M.ERROR, M.FRAME_DONE, M.SHUTDOWN, M.COMPILING} - owners
+    units = plan_frame(SETTINGS, 0, 0)[:3]
+    tile = ((units[0].x0, units[0].y0, units[0].x1, units[0].y1),
+            np.zeros((2, units[0].y1 - units[0].y0, units[0].x1 - units[0].x0, 3)), 4, 300, None)
     return recorded + [
+        Message(M.OWNERSHIP, "master", {"render": 1, "frame": 0, "features": False, "units": units_to_array(units),
+                                        "actors": ["actor-0", "actor-1", "actor-2"]}),
+        Message(M.TILE_DONE, "owner-0", {"frame": 0, "units": [u.unit_id for u in units], "seconds": [0.01] * 3,
+                                         "tracers": ["actor-0", "actor-1", "actor-2"]}),
+        Message(M.REGION, "owner-1", region_to_wire(0, [tile], 0)),
         Message(M.COMPILING, "actor-1", {}),
         Message(M.ERROR, "actor-1", {"actor": "actor-1", "type": "RAY", "error": "bad unit", "fatal": False}),
         Message(M.ERROR, "actor-2", {"actor": "actor-2", "type": "RAY", "error": "it broke", "fatal": True,

@@ -12,7 +12,7 @@ from troupe.backend.cli import main
 from troupe.backend.frame.image_io import read_exr
 from troupe.backend.scene.usd_loader import SceneError, load_stage, load_usd
 
-from test_usd_loader import add_mesh, add_quad, areas, load, new_stage, preview_material
+from test_usd_loader import add_mesh, add_quad, areas, load, new_stage, own_warnings, preview_material
 
 
 def add_box(stage, path, lo, hi) -> UsdGeom.Mesh:
@@ -195,10 +195,11 @@ def test_other_surfaces_warn_once_and_use_display_color(tmp_path, context, shade
     for mesh in (red, plain):
         bind(mesh, material)
     scene = load(stage)
-    assert len(scene.warnings) == 1, scene.warnings
-    assert "/W/Looks/Other" in scene.warnings[0] and repr(shader_id) in scene.warnings[0]
+    warnings = own_warnings(scene)
+    assert len(warnings) == 1, warnings
+    assert "/W/Looks/Other" in warnings[0] and repr(shader_id) in warnings[0]
     if context:
-        assert "outputs:mtlx:surface" in scene.warnings[0]
+        assert "outputs:mtlx:surface" in warnings[0]
     colors = scene.base_color[scene.material_ids]
     assert np.allclose(colors[:2], [0.8, 0.1, 0.1]) and np.allclose(colors[2:], 0.18)
     if context:  # and it renders so: the albedo pass of the view, which the red quad fills
