@@ -1,6 +1,6 @@
 """The `troupe` command.
 
-    troupe render SCENE -o OUT.exr [--spp N] [--actors N] [--resolution WxH] [--max-depth N] [--seed N]
+    troupe render SCENE -o OUT.exr [--spp N] [--actors N] [--owners N] [--resolution WxH] [--max-depth N] [--seed N]
                   [--sampler sobol|independent] [--camera PRIM] [--missing-textures error|magenta]
                   [--no-steal] [--png OUT.png] [--stats] [--passes] [--backend local|ray|ray://HOST:PORT]
                   [--noise-threshold X] [--min-spp N] [--denoise]
@@ -108,6 +108,9 @@ def parser() -> argparse.ArgumentParser:
     render.add_argument("--actors", type=_positive, default=None,
                         help=f"rendering actors, one process each (default: all cores, {os.cpu_count()}; with "
                              f"--backend ray, one per CPU of the cluster)")
+    render.add_argument("--owners", type=_positive, default=1,
+                        help="rasterizer owner actors that take in the rendering actors' tiles instead of the "
+                             "master, for troupes of hundreds of actors (default 1: the master itself)")
     render.add_argument("--resolution", type=_resolution, default=None, help="WxH (default: the scene's own)")
     render.add_argument("--camera", metavar="PRIM", default=None,
                         help="the path of the camera prim to render through, e.g. /World/Cam (default: the render "
@@ -226,6 +229,9 @@ def _render(args) -> int:
                               transmission_bounces=args.transmission_bounces,
                               transparent_bounces=args.transparent_bounces, clamp_direct=args.clamp_direct,
                               clamp_indirect=args.clamp_indirect, film_transparent=args.transparent)
+    if args.owners > 1 and (args.noise_threshold is not None or args.time_limit):
+        raise UsageError("--owners needs uniform sampling: adaptive sampling (--noise-threshold, --time-limit) reads "
+                         "every tile's sums between rounds, so the master owns the tiles")
     if args.denoise:  # before the render, so that a missing package costs none
         try:
             require_denoiser()
@@ -247,10 +253,13 @@ def _render(args) -> int:
                  disable=None) as bar:
         try:
             show = lambda tile, _: bar.update(tile.unit.paths)  # noqa: E731
+            # With owners the tiles never reach the master: the bar follows the units they report in.
+            reported = lambda master: bar.update(round(master.progress * bar.total) - bar.n)  # noqa: E731
             result = render_sampled(engine, scene, settings, noise_threshold=args.noise_threshold,
                                     min_spp=args.min_spp, time_limit=args.time_limit, region=region,
                                     frame=args.frame, steal=args.steal, on_tile=show, tile=args.tile,
-                                    samples_per_unit=args.samples_per_unit)
+                                    samples_per_unit=args.samples_per_unit,
+                                    on_progress=reported if args.owners > 1 else None)
         except RenderFailed as err:
             bar.close()
             print(f"troupe: render failed: {err}", file=sys.stderr)
@@ -270,7 +279,7 @@ def _render(args) -> int:
             return EXIT_FAILED
     write_exr(args.output, image, {
         "troupeVersion": version(), "scene": str(path), "samples": args.spp, "maxDepth": args.max_depth,
-        "seed": args.seed, "sampler": args.sampler, "frame": args.frame, "actors": result.actors,
+        "seed": args.seed, "sampler": args.sampler, "frame": args.frame, "actors": result.actors, "owners": args.owners,
         "renderSeconds": result.seconds,
         "loadBalancing": "steal" if args.steal else "none", **_adaptive_metadata(args, result),
         **({"denoiser": "Open Image Denoise"} if args.denoise else {}),
@@ -328,13 +337,14 @@ def _engine(args) -> tuple[object, tuple[type[Exception], ...]]:
     if args.backend == "local":
         from .engines.local import LocalEngine
 
-        return LocalEngine(actors=args.actors), ()
+        return LocalEngine(actors=args.actors, owners=args.owners), ()
     try:
         from .engines.ray import RayEngine, RayEngineError
     except ImportError as err:
         raise UsageError(f"--backend {args.backend} needs Ray on this machine: pip install 'troupe[cluster]' "
                          f"({err})") from None
-    return RayEngine("auto" if args.backend == "ray" else args.backend, actors=args.actors), (RayEngineError,)
+    return RayEngine("auto" if args.backend == "ray" else args.backend, actors=args.actors, owners=args.owners), \
+        (RayEngineError,)
 
 
 def _scene_path(name: str) -> Path:

@@ -105,6 +105,19 @@ def test_a_region_traces_only_its_pixels_bitwise_the_whole_frames_there_and_crop
     assert not region[outside].any() and whole[outside].mean() > 0.01
 
 
+def test_rasterizer_owners_take_in_the_tiles_and_the_image_keeps_its_bits(tmp_path, capsys):
+    args = ["--spp", "8", "--resolution", "48x40", "--actors", "2", "--tile", "8"]
+    assert main(["render", "cornell", "-o", str(tmp_path / "master.exr"), *args]) == 0
+    assert main(["render", "cornell", "-o", str(tmp_path / "owners.exr"), *args, "--owners", "2", "--stats"]) == 0
+    by_master, _ = read_exr(tmp_path / "master.exr")
+    by_owners, meta = read_exr(tmp_path / "owners.exr")
+    assert meta["owners"] == 2 and by_master.mean() > 0 and np.array_equal(by_owners, by_master)
+    capsys.readouterr()
+    assert main(["render", "cornell", "-o", str(tmp_path / "x.exr"), *args, "--owners", "2",
+                 "--noise-threshold", "0.01"]) == 2
+    assert "--owners needs uniform sampling" in capsys.readouterr().err
+
+
 def test_a_region_outside_the_frame_or_a_crop_without_one_is_refused(tmp_path, capsys):
     out = str(tmp_path / "x.exr")
     assert main(["render", "cornell", "-o", out, "--resolution", "32x32", "--region", "0,0,40,8"]) == 2

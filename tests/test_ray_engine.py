@@ -186,6 +186,34 @@ def _check_survived(result, victim: str, tiles: list[int], local_image) -> None:
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("owners", [2, 3])
+def test_k_rasterizer_owners_on_ray_give_the_local_image_bit_for_bit(cluster, cornell, local_result, owners):
+    with RayEngine(actors=3, owners=owners) as engine:
+        result = engine.render(cornell, SETTINGS, **UNITS)
+        placed = engine.placement()
+    assert engine.owner_names() == [f"owner-{i}" for i in range(owners)]
+    assert sorted(placed) == sorted([f"actor-{i}" for i in range(3)] + engine.owner_names())
+    for layer in ("image", "even", "odd", "albedo", "normal"):
+        assert np.array_equal(getattr(result, layer), getattr(local_result, layer)), layer
+    # The owners took the tiles in: the master summed none of them itself.
+    assert result.lost == [] and result.duplicates == 0
+    assert sum(s["units"] for s in result.actor_stats.values()) == N_UNITS
+
+
+@pytest.mark.slow
+def test_a_ray_owner_killed_mid_frame_has_its_tiles_traced_again_bit_for_bit(cluster, cornell, local_result):
+    with RayEngine(actors=3, owners=2) as engine:
+        def kill_at_a_third(master):
+            if master.progress >= 1 / 3 and "owner-1" in master.owners:
+                ray.kill(engine.handle("owner-1"))
+
+        result = engine.render(cornell, SETTINGS, on_progress=kill_at_a_third, **UNITS)
+        again = engine.render(cornell, SETTINGS, **UNITS)  # a whole troupe again, its owners included
+    assert result.lost == ["owner-1"] and result.reissued > 0 and again.lost == []
+    assert np.array_equal(result.image, local_result.image) and np.array_equal(again.image, local_result.image)
+
+
+@pytest.mark.slow
 def test_an_actor_killed_mid_frame_is_replaced_and_the_image_is_identical(cluster, cornell, local_image):
     with RayEngine() as engine:
         engine.start()

@@ -51,7 +51,8 @@ class Engine(Protocol):
 
     def render(self, scene: SceneData, settings: RenderSettings, *, steal: bool = True, frame: int = 0,
                on_tile: TileCallback | None = None, tile: int = TILE_SIZE, samples_per_unit: int = SAMPLES_PER_UNIT,
-               units: list[WorkUnit] | None = None, planner: RoundPlanner | None = None) -> RenderResult: ...
+               units: list[WorkUnit] | None = None, planner: RoundPlanner | None = None,
+               on_progress: Callable[[Master], None] | None = None) -> RenderResult: ...
 
     def cancel(self) -> None: ...
 

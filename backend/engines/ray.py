@@ -11,6 +11,11 @@ and every actor builds its own BVH, which it keeps while the geometry is unchang
 camera moved sends only the camera. Actors are spread over the cluster's nodes, one per CPU unless `actors` says
 otherwise.
 
+`RayEngine(owners=k)` adds k rasterizer owners (`tile_owner.TileOwner`), each a Ray actor of its own placed by the
+scheduler like the rendering actors: every rendering actor sends its TILEs to its tile's owner instead of to the
+master, and the master polls the owners as it polls the actors. A lost owner's tiles fall to the master and their
+units are traced again, as on the local engine.
+
 `TROUPE_FAULTS` injects faults into every message between them (`faults.py`); the master passes what it asks for
 to each actor, so the variable needs to be set only where the master runs.
 
@@ -49,6 +54,7 @@ from troupe.protocol import Message, MessageType, encode
 from .engine import DEFAULT_TRACER, HostedEngine, Placement
 from .faults import Faults
 from ..frame.master import DEFAULT_HOPS, SILENCE_FACTOR, SILENCE_FLOOR, Master
+from ..frame.ownership import owner_names
 from ..frame.payloads import group_arrays, group_digests, scene_digest
 from .ray_hosting import ActorHost, RayChannel, host_versions
 from ..frame.rendering_actor import neighbour_table
@@ -175,23 +181,24 @@ class RayEngine(HostedEngine):
     `heartbeat_timeout` and `stall_timeout` (None: max(60 s, 10 × the slowest unit so far)) bound how long a silent
     or stuck actor keeps its units; see the comment on HEARTBEAT_TIMEOUT and Master.stall_limit. `silence_floor` is the
     local engine's: the least time an actor that answers its polls but holds up the frame without sending anything
-    is given before it is taken as lost (see Master.silent).
+    is given before it is taken as lost (see Master.silent). `owners`: rasterizer owner actors (1: the master sums
+    the tiles itself).
     """
 
     def __init__(self, address: str | None = None, actors: int | None = None, *, tracer: str = DEFAULT_TRACER,
                  topology: str = "auto", hops: int = DEFAULT_HOPS, heartbeat_timeout: float = HEARTBEAT_TIMEOUT,
                  stall_timeout: float | None = None, runtime_env: dict | None = None,
                  start_timeout: float = _START_TIMEOUT, strict_versions: bool = False,
-                 silence_floor: float = SILENCE_FLOOR, ship_kernels: bool = True):
+                 silence_floor: float = SILENCE_FLOOR, ship_kernels: bool = True, owners: int = 1):
         """`strict_versions`: refuse hosts whose numpy, numba, Embree or CPU instruction set differ from this
         master's, instead of warning (see check_versions). `ship_kernels`: give the hosts whose kernel key is this
         host's its compiled kernels, so that they need not compile (see render/kernel_files.py)."""
         super().__init__()
-        if actors is not None and actors < 1:
-            raise ValueError(f"actors must be at least 1, not {actors}")
+        if actors is not None and actors < 1 or owners < 1:
+            raise ValueError(f"actors and owners must be at least 1, not {actors} and {owners}")
         if heartbeat_timeout <= 0:
             raise ValueError(f"heartbeat_timeout must be positive, not {heartbeat_timeout}")
-        self.address, self.requested_actors = address, actors
+        self.address, self.requested_actors, self.owners = address, actors, owners
         self.tracer, self.topology, self.hops = tracer, topology, hops
         self.heartbeat_timeout, self.stall_timeout = heartbeat_timeout, stall_timeout
         self.silence_floor, self.ship_kernels = silence_floor, ship_kernels
@@ -202,7 +209,7 @@ class RayEngine(HostedEngine):
         self.runtime_env, self.start_timeout = runtime_env, start_timeout
         self.strict_versions = strict_versions
         self._owns_ray = False
-        self._hosts: dict[str, object] = {}  # actor name -> ActorHost handle
+        self._hosts: dict[str, object] = {}  # actor or owner name -> ActorHost handle
         self._runs: dict[str, object] = {}  # actor name -> the ObjectRef of its event loop
         self._where: dict[str, dict] = {}  # actor name -> its versions, host and node
         self._master: Master | None = None
@@ -225,10 +232,15 @@ class RayEngine(HostedEngine):
         self._owns_ray = False
 
     def names(self) -> list[str]:
-        return list(self._hosts)
+        owners = set(self.owner_names())
+        return [name for name in self._hosts if name not in owners]
+
+    def owner_names(self) -> list[str]:
+        return owner_names(self.owners)
 
     def handle(self, actor: str):
-        """The Ray actor handle hosting `actor` (for tests and tools: `ray.kill(engine.handle("actor-1"))`)."""
+        """The Ray actor handle hosting `actor`, a rendering actor or an owner (for tests and tools:
+        `ray.kill(engine.handle("actor-1"))`)."""
         return self._hosts[actor]
 
     def send_raw(self, actor: str, data: bytes) -> None:
@@ -241,7 +253,7 @@ class RayEngine(HostedEngine):
 
     @property
     def actors(self) -> int:
-        return len(self._hosts)
+        return len(self.names())
 
     def connect(self) -> None:
         """Connect to the cluster (render does this on first use); a connection this process already has is used as
@@ -277,27 +289,33 @@ class RayEngine(HostedEngine):
         count = self.requested_actors or int(cpus)
         if count < 1 or cpus <= 0:
             raise RayEngineError(f"the Ray cluster has {cpus:g} CPUs: no room for rendering actors")
-        # One CPU each; more actors than CPUs share them, so that all can be placed.
+        names, owners = [f"actor-{i}" for i in range(count)], self.owner_names()
+        # One CPU each; more actors than CPUs share them, so that all can be placed. An owner asks for none: it
+        # does the master's share of the work for its band (67–132 µs a TILE, BENCHMARKS.md), which the rendering
+        # actors' CPUs can spare, and a cluster whose every CPU renders must still find room for it.
         per_actor = min(1.0, cpus / count)
         try:
-            names = [f"actor-{i}" for i in range(count)]
             options = {"num_cpus": per_actor, "scheduling_strategy": "SPREAD", "max_restarts": 0}
             if self.runtime_env:
                 options["runtime_env"] = self.runtime_env
-            for name in names:
-                self._hosts[name] = ActorHost.options(**options).remote(name, self.tracer)
-            self._where = self._wait_for_actors(names)
+            for name in names + owners:
+                self._hosts[name] = ActorHost.options(**{**options, "num_cpus": 0 if name in owners else per_actor}
+                                                      ).remote(name, self.tracer)
+            self._where = self._wait_for_actors(names + owners)
             check_versions(host_versions(), _by_node(self._where), self.strict_versions)
             # Neighbours on the ring are, as far as possible, on the same host: most steals stay local.
             ring = sorted(names, key=lambda n: (self._where[n]["node"], int(n.split("-")[1])))
             table = neighbour_table(ring, self.topology)
             bundle = self._kernel_bundle()
             now = time.monotonic()
-            for name in names:
-                fits = bundle is not None and self._where[name].get("kernels") == host_key()
-                self._runs[name] = self._hosts[name].run.remote(
-                    self._hosts, table[name], *((faults.spec, faults.seed) if faults else (None, 0)),
-                    bundle if fits else None)
+            injected = (faults.spec, faults.seed) if faults else (None, 0)
+            for name in names + owners:
+                if name in owners:
+                    self._runs[name] = self._hosts[name].run_owner.remote(*injected)
+                else:
+                    fits = bundle is not None and self._where[name].get("kernels") == host_key()
+                    self._runs[name] = self._hosts[name].run.remote(self._hosts, table[name], *injected,
+                                                                    bundle if fits else None)
                 self._polls[name] = _Poll(self._hosts[name].collect.remote(self._poll_wait), now)
         except BaseException:
             self._stop_actors()
@@ -340,7 +358,8 @@ class RayEngine(HostedEngine):
             refs[digest] = ref
         self._group_refs = refs  # the groups no longer used are let go here
         current = frozenset(refs)
-        for name, host in self._hosts.items():
+        for name in self.names():  # the owners open no scene
+            host = self._hosts[name]
             if self._held.get(name) != current:
                 host.hold_groups.remote({digest: [ref] for digest, ref in refs.items()})
                 self._held[name] = current
@@ -368,7 +387,7 @@ class RayEngine(HostedEngine):
             if name not in self._reported:
                 self._lose(name, "silent: the frame waits on it, and it has sent nothing for longer than "
                                  f"max({self.silence_floor:g} s, {SILENCE_FACTOR:g} × the slowest unit)")
-        watched = [n for n in self._master.live if n not in self._reported]
+        watched = [n for n in self._master.members if n not in self._reported]
         if not watched:
             return
         runs = {self._runs[n]: n for n in watched}

@@ -1,9 +1,10 @@
-"""What runs inside Ray's worker processes: the host of one rendering actor.
+"""What runs inside Ray's worker processes: the host of one rendering actor or rasterizer owner.
 
-`ActorHost` is a thin wrapper: it runs our own `RenderingActor`, unchanged, with our own mailbox and event loop,
-on a lane (a Ray concurrency group) of its own, while the other lanes keep receiving:
+`ActorHost` is a thin wrapper: it runs our own `RenderingActor` (or `TileOwner`), unchanged, with our own mailbox
+and event loop, on a lane (a Ray concurrency group) of its own, while the other lanes keep receiving:
 
-- "loop": `run()`, the actor's event loop; it returns only after SHUTDOWN (or when the actor is killed).
+- "loop": `run()` (`run_owner()`), the actor's event loop; it returns only after SHUTDOWN (or when the actor is
+  killed).
 - "mail": `deliver(data)` and `deliver_all(batch)`, one thread, so the wire bytes from one sender arrive in the
   order they were sent; each call only puts the bytes into the inbox that the event loop drains between two
   handlers. This is what lets a TRANSFER that arrives while a RAY unit is being traced run before the next queued
@@ -41,6 +42,7 @@ from troupe.protocol import PROTOCOL_VERSION, decode
 from .faults import Faults
 from .engine import load_object, warm_tracer
 from ..frame.rendering_actor import RenderingActor
+from ..frame.tile_owner import TileOwner
 from ..render.kernel_files import host_key
 from ..scene.scene_data import SceneData
 
@@ -129,8 +131,9 @@ class Outbox:
 # at a cost on each call and crowding the cluster's other work out of `ray list tasks` and the dashboard.
 @ray.remote(concurrency_groups={"loop": 1, "mail": 1, "control": 1}, enable_task_events=False)
 class ActorHost:
-    """Hosts one RenderingActor. The engine calls `run` once; everything else arrives through `deliver` and
-    `deliver_all`, and the master fetches what the actor sends it with `collect`."""
+    """Hosts one RenderingActor, or one rasterizer owner (TileOwner). The engine calls `run` (`run_owner`) once;
+    everything else arrives through `deliver` and `deliver_all`, and the master fetches what the actor sends it
+    with `collect`."""
 
     def __init__(self, name: str, tracer: str):
         self.name = name
@@ -205,6 +208,19 @@ class ActorHost:
         self.kernels = {"source": source, "seconds": time.perf_counter() - start}
         self._actor.event_loop()
         return dict(self._actor.counters)
+
+    @ray.method(concurrency_group="loop")
+    def run_owner(self, faults_spec: str | None = None, faults_seed: int = 0) -> dict:
+        """Run a rasterizer owner's event loop until SHUTDOWN: it takes in the TILEs that the rendering actors send
+        it and speaks only to the master, so its one channel is the outbox. Returns its counters."""
+        faults = Faults.parse(faults_spec, faults_seed)
+        channels, inbox = {"master": self._outbox}, self._receive
+        if faults is not None:
+            endpoint = faults.endpoint(self.name)
+            channels, inbox = endpoint.wrap(channels), endpoint.inbox(inbox)
+        owner = TileOwner(self.name, channels, inbox)
+        owner.event_loop()
+        return {"duplicates": owner.duplicates, "rejected": owner.rejected}
 
     def _put(self, data) -> None:
         if not isinstance(data, (bytes, bytearray)):

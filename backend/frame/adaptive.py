@@ -310,14 +310,15 @@ def render_sampled(engine, scene, settings: RenderSettings, *, noise_threshold: 
                    min_spp: int = SAMPLES_PER_UNIT, time_limit: float = 0.0, region: Region | None = None,
                    frame: int = 0, steal: bool = True,
                    on_tile: Callable[[TileResult, Rasterizer], None] | None = None, tile: int = TILE_SIZE,
-                   samples_per_unit: int = SAMPLES_PER_UNIT):
+                   samples_per_unit: int = SAMPLES_PER_UNIT, on_progress: Callable | None = None):
     """One frame as `troupe render` and F12 sample it: uniformly in one round (only `region`'s pixels, if given),
     or, with a noise threshold or a time limit, in `render_adaptive`'s rounds (a time limit alone plans them with
-    threshold 0, so that no tile stops early: the rounds are there for the clock)."""
+    threshold 0, so that no tile stops early: the rounds are there for the clock). `on_progress(master)`: as in
+    `Engine.render`, for an engine whose rasterizer owners take in the tiles (uniform sampling only)."""
     if noise_threshold is None and not time_limit:
         units = None if region is None else plan_region(settings, frame, region, tile, samples_per_unit)
         return engine.render(scene, settings, steal=steal, frame=frame, on_tile=on_tile, tile=tile,
-                             samples_per_unit=samples_per_unit, units=units)
+                             samples_per_unit=samples_per_unit, units=units, on_progress=on_progress)
     if noise_threshold is None:
         noise_threshold, min_spp = 0.0, samples_per_unit
     return render_adaptive(engine, scene, settings, noise_threshold, min_spp, frame=frame, steal=steal,
