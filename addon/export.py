@@ -3,7 +3,9 @@
 The export is pure: it reads the depsgraph and writes a new in-memory stage; Blender's data is left untouched. One
 small converter per Blender data type (mesh, material, light, camera, world) returns plain data and records, by
 name, every input it cannot carry over; `export_depsgraph` writes that data as UsdGeom, UsdShade
-(UsdPreviewSurface) and UsdLux prims.
+(UsdPreviewSurface) and UsdLux prims. A Mix Shader or Add Shader at a material's output is written as Troupe's own
+troupe:MixShader / troupe:AddShader shaders over the UsdPreviewSurfaces of its sides (see the loader's MIX_SHADER),
+each side in a NodeGraph of its own with its textures.
 
 Units follow Cycles, so that a scene renders equally bright in Troupe and in Cycles:
 - point and spot lights of power P emit a radiant intensity of P / (4π) in every direction (a spot's cone only
@@ -101,6 +103,17 @@ class Surface:
     # Image textures by UsdPreviewSurface input; a textured opacity with a threshold is a cut-out (Principled Alpha).
     textures: dict[str, TextureInput] = field(default_factory=dict)
     opacity_threshold: float = 0.0
+
+
+@dataclass
+class Mixture:
+    """A Mix Shader (`fac`: 0 the first side alone, 1 the second) or an Add Shader (`fac` None) of two sides, each
+    a Surface, another Mixture, or None where nothing is connected."""
+
+    name: str
+    first: Surface | Mixture | None
+    second: Surface | Mixture | None
+    fac: float | None = None
 
 
 @dataclass
@@ -327,8 +340,9 @@ def _active_output(node_tree, output_type):
     return (active or outputs or [None])[0]
 
 
-def convert_material(material, warn) -> Surface:
-    """A Blender material → UsdPreviewSurface inputs (Principled BSDF, Diffuse BSDF or Emission at the output)."""
+def convert_material(material, warn) -> Surface | Mixture:
+    """A Blender material → UsdPreviewSurface inputs (Principled BSDF, Diffuse BSDF, Glass BSDF or Emission at the
+    output), or a Mixture of them (Mix Shader, Add Shader)."""
     if material is None:
         return Surface(name="Default", diffuse=(0.8, 0.8, 0.8), roughness=1.0, specular=(0.0, 0.0, 0.0))
     name = material.name
@@ -342,14 +356,24 @@ def convert_material(material, warn) -> Surface:
     if shader is None:
         warn(f"material '{name}': nothing is connected to its Material Output's Surface; rendered black")
         return Surface(name=name, diffuse=(0.0, 0.0, 0.0), specular=(0.0, 0.0, 0.0))
+    for socket, what in (("Displacement", "displacement"), ("Volume", "a volume (its Volume output)")):
+        if output.inputs.get(socket) is not None and _linked_from(output.inputs[socket]) is not None:
+            warn(f"material '{name}': {what} is not supported; rendered without it")
+    return convert_shader(shader, name, warn)
+
+
+def convert_shader(shader, name, warn) -> Surface | Mixture:
+    """The shader node `shader` and, for a Mix Shader or Add Shader, the shaders it combines."""
+    if shader.bl_idname in ("ShaderNodeMixShader", "ShaderNodeAddShader"):
+        sides = [_linked_from(socket) for socket in shader.inputs if socket.type == "SHADER"]
+        first, second = (None if side is None else convert_shader(side, name, warn) for side in sides[:2])
+        fac = _value(shader, name, warn, "Fac") if shader.bl_idname == "ShaderNodeMixShader" else None
+        return Mixture(name=name, first=first, second=second, fac=fac)
     converter = SHADER_CONVERTERS.get(shader.bl_idname)
     if converter is None:
         warn(f"material '{name}': shader node '{shader.name}' ({shader.bl_idname}) is not supported; "
              f"rendered as a grey diffuse surface")
         return Surface(name=name, diffuse=(0.8, 0.8, 0.8), roughness=1.0, specular=(0.0, 0.0, 0.0))
-    for socket, what in (("Displacement", "displacement"), ("Volume", "a volume (its Volume output)")):
-        if output.inputs.get(socket) is not None and _linked_from(output.inputs[socket]) is not None:
-            warn(f"material '{name}': {what} is not supported; rendered without it")
     return converter(shader, name, warn)
 
 
@@ -692,8 +716,43 @@ def _set_transform(xformable, matrix: np.ndarray) -> None:
     xformable.AddTransformOp().Set(_matrix(matrix))
 
 
-def write_material(stage, path: Sdf.Path, surface: Surface) -> UsdShade.Material:
+def write_material(stage, path: Sdf.Path, surface: Surface | Mixture) -> UsdShade.Material:
     material = UsdShade.Material.Define(stage, path)
+    if isinstance(surface, Mixture):
+        top = _write_mixture(stage, path, surface, [0])
+    else:
+        top = _write_preview_surface(stage, path, surface)
+    material.CreateSurfaceOutput().ConnectToSource(top.ConnectableAPI(), "surface")
+    return material
+
+
+def _write_mixture(stage, path: Sdf.Path, mixture: Mixture, count: list[int]) -> UsdShade.Shader:
+    """troupe:MixShader / troupe:AddShader under the material, its sides' UsdPreviewSurfaces each in a NodeGraph
+    of its own (Closure0, Closure1, …) with their textures; `count` numbers them."""
+    index = count[0]
+    count[0] += 1
+    shader = UsdShade.Shader.Define(stage, path.AppendChild(f"Mix{index}" if mixture.fac is not None
+                                                            else f"Add{index}"))
+    shader.CreateIdAttr("troupe:MixShader" if mixture.fac is not None else "troupe:AddShader")
+    if mixture.fac is not None:
+        shader.CreateInput("fac", Sdf.ValueTypeNames.Float).Set(mixture.fac)
+    for input_name, side in (("shader1", mixture.first), ("shader2", mixture.second)):
+        if side is None:
+            continue
+        if isinstance(side, Mixture):
+            source = _write_mixture(stage, path, side, count)
+        else:
+            scope = path.AppendChild(f"Closure{count[0]}")
+            count[0] += 1
+            UsdShade.NodeGraph.Define(stage, scope)
+            source = _write_preview_surface(stage, scope, side)
+        shader.CreateInput(input_name, Sdf.ValueTypeNames.Token).ConnectToSource(source.ConnectableAPI(), "surface")
+    shader.CreateOutput("surface", Sdf.ValueTypeNames.Token)
+    return shader
+
+
+def _write_preview_surface(stage, path: Sdf.Path, surface: Surface) -> UsdShade.Shader:
+    """The UsdPreviewSurface of `surface` and its textures, under `path`."""
     shader = UsdShade.Shader.Define(stage, path.AppendChild("PreviewSurface"))
     shader.CreateIdAttr("UsdPreviewSurface")
     inputs = (
@@ -717,8 +776,8 @@ def write_material(stage, path: Sdf.Path, surface: Surface) -> UsdShade.Material
     if surface.opacity_threshold > 0.0:
         shader.CreateInput("opacityThreshold", Sdf.ValueTypeNames.Float).Set(surface.opacity_threshold)
     write_textures(stage, path, shader, surface.textures)
-    material.CreateSurfaceOutput().ConnectToSource(shader.ConnectableAPI(), "surface")
-    return material
+    shader.CreateOutput("surface", Sdf.ValueTypeNames.Token)
+    return shader
 
 
 def write_mesh(stage, path: Sdf.Path, part: MeshPart) -> None:

@@ -24,6 +24,7 @@ from test_environment_render import dome, uv_sphere, write_image as write_float_
 from test_images import write_image
 from test_textures_render import add_plane, bind, blocks, textured
 from test_usd_loader import new_stage, preview_material
+from troupe.backend.scene.usd_loader import MIX_SHADER
 
 TROUPE = str(Path(sys.executable).with_name("troupe"))
 
@@ -31,7 +32,8 @@ TROUPE = str(Path(sys.executable).with_name("troupe"))
 def every_feature_stage(tmp_path: Path) -> Path:
     """One stage with every kind of thing the kernel reads: image textures on each input (base colour, roughness,
     metallic, normal, emission, a cut-out's opacity), smooth and rough glass, a thin sheet, an emissive mesh, every
-    UsdLux light, a lat-long environment map, ray visibility of objects and lights and a thin-lens camera."""
+    UsdLux light, a lat-long environment map, ray visibility of objects and lights, a mixture of surfaces (a Mix
+    Shader) and a thin-lens camera."""
     stage = new_stage(tmp_path, "features.usda")
     camera = UsdGeom.Camera(stage.GetPrimAtPath("/W/Cam"))
     camera.AddTranslateOp().Set(Gf.Vec3d(0, 0, 5))
@@ -67,6 +69,18 @@ def every_feature_stage(tmp_path: Path) -> Path:
         ball.AddTranslateOp().Set(Gf.Vec3d(-0.5 if roughness else 0.5, 0, 1.0))
         bind(stage, ball.GetPath().pathString, preview_material(stage, f"/W/Looks/{name}Glass", opacity=0.0,
                                                                  roughness=roughness, ior=1.5))
+    # A Mix Shader's tree (troupe:MixShader over a textured and a plain surface) on a ball.
+    mixed = uv_sphere(stage, "/W/MixedBall", radius=0.25, rings=8, segments=16)
+    mixed.AddTranslateOp().Set(Gf.Vec3d(0, -0.6, 1.0))
+    paint = UsdShade.Material.Define(stage, "/W/Looks/Paint")
+    mix = UsdShade.Shader.Define(stage, "/W/Looks/Paint/Mix")
+    mix.CreateIdAttr(MIX_SHADER)
+    mix.CreateInput("fac", Sdf.ValueTypeNames.Float).Set(0.4)
+    for side, material in (("shader1", "/W/Looks/Textured"), ("shader2", "/W/Looks/RoughGlass")):
+        source = UsdShade.Material(stage.GetPrimAtPath(material)).ComputeSurfaceSource()[0]
+        mix.CreateInput(side, Sdf.ValueTypeNames.Token).ConnectToSource(source.ConnectableAPI(), "surface")
+    paint.CreateSurfaceOutput().ConnectToSource(mix.CreateOutput("surface", Sdf.ValueTypeNames.Token))
+    bind(stage, "/W/MixedBall", paint)
     lamp = uv_sphere(stage, "/W/Lamp", radius=0.2, rings=6, segments=12)
     lamp.AddTranslateOp().Set(Gf.Vec3d(0, 0.8, 1.5))
     bind(stage, "/W/Lamp", preview_material(stage, "/W/Looks/Lamp", emissiveColor=(4.0, 4.0, 4.0)))

@@ -33,7 +33,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..scene.scene_data import SEEN_BY_CAMERA, SEEN_BY_SHADOW
-from . import rng, shading, sobol
+from . import closures, rng, shading, sobol
 from .bsdfs import surface, thin_dielectric
 from .camera import HEIGHT, LENS_RADIUS, TAN_Y, generate1
 from .embree import intersect, occluded
@@ -48,14 +48,14 @@ FAR = 1e30
 MAX_VERTICES = 1024  # sheet crossings, which a depth limit does not count, end somewhere: a guard against a stack
 DIMS_CAMERA = 4
 DIMS_PER_BOUNCE = 8
-LIGHT_CHOICE, LIGHT_POINT, LOBE, DIRECTION, ROULETTE = 0, 1, 3, 4, 6
+LIGHT_CHOICE, LIGHT_POINT, LOBE, DIRECTION, ROULETTE, CLOSURE = 0, 1, 3, 4, 6, 7
 MIS, BSDF_ONLY, LIGHT_ONLY = 0, 1, 2  # how emitters are found (see PathTracer)
 NO_LIMIT = 1 << 40  # a bounce limit that is none
 # A path's bounce counts by kind: surface.DIFFUSE_BOUNCE, GLOSSY_BOUNCE and TRANSMISSION_BOUNCE, then these.
 TRANSPARENT_BOUNCE, ENDED = 3, 4  # transparent passes; 1 once a kind ran out (the path's next surface is its last)
 # Indices in options: whether bounces are limited by kind, the four limits from LIMITS on, clamping, a
 # transparent film, and whether any triangle or light is hidden from some kind of ray.
-LIMITS_ON, LIMITS, CLAMPING, TRANSPARENT, ANY_HIDDEN = 11, 12, 16, 17, 18
+LIMITS_ON, LIMITS, CLAMPING, TRANSPARENT, ANY_HIDDEN, ANY_MIXTURE = 11, 12, 16, 17, 18, 19
 
 
 @leaf(inline=False)
@@ -201,16 +201,17 @@ def shadow_transmittance1(scene, scratch, face_normals, vertex_normals, smooth, 
 
 @njit
 def trace_unit(scene, scratch, corners, face_normals, vertex_normals, smooth, material_ids, visibility, materials,
-               textures, lights, light_count, light_cdf, area_count, infinite_count, mesh_pmf, environment,
-               mesh_slot_of, mesh_corners, mesh_table, mesh_cdf,
+               closure_spans, closure_table, textures, lights, light_count, light_cdf, area_count, infinite_count,
+               mesh_pmf, environment, mesh_slot_of, mesh_corners, mesh_table, mesh_cdf,
                camera, options, clamps, epsilon, x0, y0, x1, y1, s0, s1, even, odd, albedo_sums, normal_sums,
                alpha_sums):
     """Traces the unit's paths into the per-pixel sums `even` and `odd` (of even and odd sample indices) and, when
     options asks for features, the first hit's albedo and normal into their sums, and with a transparent film each
-    sample's alpha into `alpha_sums`. `visibility`: each triangle's SEEN_BY_* bits. `textures`: the scene's
+    sample's alpha into `alpha_sums`. `visibility`: each triangle's SEEN_BY_* bits. `closure_spans` and
+    `closure_table`: the closures of materials that are mixtures (closures.py). `textures`: the scene's
     `KernelTextures`. `options`: width, seed, frame, sampler, max_depth, strategy, features, any_specular,
     samples_lights, any_cutout, any_sheet, limits, the diffuse, glossy, transmission and transparent bounce limits,
-    clamping, transparent, any_hidden. `clamps`: the direct and indirect
+    clamping, transparent, any_hidden, any_mixture. `clamps`: the direct and indirect
     clamp. Returns (intersection rays, shadow rays, paths whose radiance was not finite and was dropped)."""
     width, seed, frame, sampler, max_depth, strategy = options[0], options[1], options[2], options[3], options[4], \
         options[5]
@@ -333,6 +334,15 @@ def trace_unit(scene, scratch, corners, face_normals, vertex_normals, smooth, ma
                     gx, gy, gz, sx, sy, sz = facing_normal1(face_normals, vertex_normals, smooth, prim, bu, bv,
                                                             dx, dy, dz)
                     m = material_ids[prim]
+                    dim = DIMS_CAMERA + DIMS_PER_BOUNCE * vertex
+                    pr, pg, pb = 1.0, 1.0, 1.0
+                    if options[ANY_MIXTURE] and closure_spans[m, 1] > 0:
+                        # A Mix or Add Shader: this hit scatters as one of its closures (see closures.py).
+                        m, pr, pg, pb = closures.pick1(closure_spans, closure_table, m,
+                                                       draw1(sampler, key0, key1, dim + CLOSURE))
+                        if m < 0:
+                            break
+                        br, bg, bb = br * pr, bg * pg, bb * pb
                     mt, mi = materials, m  # the material's row, or its copy as its textures make it here
                     mask = masks[m]
                     if mask:
@@ -360,13 +370,12 @@ def trace_unit(scene, scratch, corners, face_normals, vertex_normals, smooth, ma
                     qx, qy, qz = px + gx * epsilon, py + gy * epsilon, pz + gz * epsilon
                     if vertex == 0:
                         if features:
-                            ar += mt[mi, surface.DIFFUSE] + mt[mi, surface.F0]
-                            ag += mt[mi, surface.DIFFUSE + 1] + mt[mi, surface.F0 + 1]
-                            ab += mt[mi, surface.DIFFUSE + 2] + mt[mi, surface.F0 + 2]
+                            ar += (mt[mi, surface.DIFFUSE] + mt[mi, surface.F0]) * pr
+                            ag += (mt[mi, surface.DIFFUSE + 1] + mt[mi, surface.F0 + 1]) * pg
+                            ab += (mt[mi, surface.DIFFUSE + 2] + mt[mi, surface.F0 + 2]) * pb
                             nx_, ny_, nz_ = sx, sy, sz
                     if last and not sheet:
                         break
-                    dim = DIMS_CAMERA + DIMS_PER_BOUNCE * vertex
 
                     # ---- emitter sampling ----
                     if samples_lights and not last:  # (last: a sheet, whose opaque part would lengthen the path)

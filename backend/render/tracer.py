@@ -11,7 +11,7 @@ from typing import Callable
 import numpy as np
 
 from ..scene.scene_data import SEEN_BY_ALL, Camera, SceneData
-from . import kernel, kernel_files, rng, shading
+from . import closures, kernel, kernel_files, rng, shading
 from .bsdfs import surface
 from .camera import CameraRays
 from .embree import EmbreeScene, ray_scratch
@@ -69,6 +69,7 @@ class PathTracer:
         else:
             self.geometry = Geometry(scene)
         self.materials = surface.material_table(scene)
+        self.closure_spans, self.closure_table = closures.tables(getattr(scene, "closures", None), len(self.materials))
         self.material_ids = np.ascontiguousarray(scene.material_ids, np.int64)
         self.visibility = np.full(len(self.material_ids), SEEN_BY_ALL, np.uint8) if scene.ray_visibility is None \
             else np.ascontiguousarray(scene.ray_visibility, np.uint8)
@@ -81,6 +82,8 @@ class PathTracer:
         self.camera = CameraRays(scene.camera, settings.width, settings.height)
         used = np.zeros(len(self.materials), bool)
         used[np.unique(self.material_ids)] = True
+        any_mixture = bool((self.closure_spans[used, 1] > 0).any())
+        used[self.closure_table[:, 0].astype(np.int64)] = True  # the rows a mixture's hits scatter as
         # A metallic texture may give a material without one a specular lobe, an opacity texture may make it glass.
         lobes_from_textures = (self.textures.masks[used] & ((1 << shading.METALLIC) | (1 << shading.OPACITY))) != 0
         any_specular = bool((self.materials[used, surface.P_SPECULAR] > 0).any()
@@ -97,7 +100,7 @@ class PathTracer:
                                  bool(self.lights) and strategy != "bsdf", any_cutout, any_sheet,
                                  _limits_bind(settings, any_cutout or any_sheet), *bounce_limits,
                                  settings.clamp_direct > 0 or settings.clamp_indirect > 0, settings.film_transparent,
-                                 any_hidden], np.int64)
+                                 any_hidden, any_mixture], np.int64)
         self.clamps = frozen(np.array([settings.clamp_direct, settings.clamp_indirect]), np.float64)
         self.scratch = ray_scratch()
         self.kernel_inputs = self._kernel_inputs()
@@ -119,7 +122,8 @@ class PathTracer:
         return (np.int64(g.embree.handle), self.scratch, frozen(g.corners, np.float64),
                 frozen(g.face_normals, np.float64), frozen(g.vertex_normals, np.float64), frozen(g.smooth, np.bool_),
                 frozen(self.material_ids, np.int64), frozen(self.visibility, np.uint8),
-                frozen(self.materials, np.float64), textures,
+                frozen(self.materials, np.float64), frozen(self.closure_spans, np.int64),
+                frozen(self.closure_table, np.float64), textures,
                 frozen(lights.table, np.float64), np.int64(lights.count), frozen(lights.cdf, np.float64),
                 np.int64(lights.area_count), np.int64(lights.infinite_count), np.float64(lights.mesh_pmf),
                 frozen(lights.environment, np.float64), frozen(mesh.slot_of, np.int64),

@@ -90,6 +90,10 @@ class SceneData:
     texture_table: np.ndarray | None = None
     material_textures: np.ndarray | None = None
     opacity_threshold: np.ndarray | None = None
+    # Materials that are sums of weighted BSDFs (Mix Shader, Add Shader; None: none is): (C, 5) float64 rows
+    # [material, closure row, weight r, g, b], grouped by material, each closure a row of the material arrays that
+    # the material's hits scatter as (render/closures.py); the material's own row holds its emission.
+    closures: np.ndarray | None = None
     # Ray visibility (SEEN_BY_* bits; None: every ray sees everything): per triangle (T,) uint8, and per light
     # (L,) uint8, of which only SEEN_BY_CAMERA may be off (the loader warns about the other kinds on lights).
     ray_visibility: np.ndarray | None = None

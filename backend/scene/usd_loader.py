@@ -19,7 +19,10 @@ one is):
   one warning each, by material and input, and the input's own value is used. A material whose surface is another
   shader (a MaterialX network, through outputs:surface or only outputs:mtlx:surface, or any other shader id) gives
   one warning naming it and the shader id, and each prim bound to it is rendered with its displayColor as if it had
-  no material.
+  no material. A material whose surface is a `troupe:MixShader` or `troupe:AddShader` (Troupe's namespace for
+  Blender's Mix Shader and Add Shader: see MIX_SHADER) is a mixture of the UsdPreviewSurfaces at the tree's
+  leaves: each leaf gets a row of its own, the material's closures weight them (`closures`, render/closures.py),
+  and the material's own row holds their weighted emission.
 * Lights: radiance = color x intensity x 2^exposure (x the blackbody colour of colorTemperature, normalised to white
   at 6500 K, when enableColorTemperature is set). `inputs:normalize` divides by the world-space emitting area (rect
   w*h, disk pi r^2, sphere 4 pi r^2). `light_to_world` is orthonormal (rotation and translation; it keeps a mirror),
@@ -98,6 +101,11 @@ _PREVIEW_FALLBACKS = {
     # rather than the boundary of a solid.
     "troupe:transmissionColor": (1.0, 1.0, 1.0), "troupe:thinWalled": False,
 }
+# Shaders of Troupe's own namespace that combine surfaces, as Blender's Mix Shader and Add Shader do: inputs
+# `shader1` and `shader2` connected to the `outputs:surface` of a UsdPreviewSurface or of another of these, and for
+# the mix a float `fac` (0: shader1 alone, 1: shader2 alone). A material's outputs:surface may connect to one.
+MIX_SHADER, ADD_SHADER = "troupe:MixShader", "troupe:AddShader"
+MAX_MIXTURE_DEPTH = 64
 # Inputs that change nothing while they hold their fallback; any other value is unsupported and warned about.
 # The rest are either rendered or rightly ignored by a path tracer: occlusion is a rasteriser's hint, and
 # clearcoatRoughness and opacityThreshold only act through clearcoat and opacity.
@@ -166,6 +174,7 @@ class _StageReader:
         self.visibility_chunks: list[np.ndarray] = []  # per mesh chunk: its triangles' SEEN_BY_* bits
         self.textures = StageTextures(self.warn, self.time, missing=self._missing_textures(missing_textures))
         self.cut_away: set[int] = set()  # material rows a cut-out masks away entirely
+        self.closures: list[tuple[int, int, float, float, float]] = []  # [material, row, r, g, b] of mixtures
         self.lights: list[tuple[int, np.ndarray, np.ndarray, tuple[float, float]]] = []
         self.light_visibility: list[int] = []
         self.any_light_prim = False  # a UsdLux light anywhere, rendered or not: then usdview adds no light either
@@ -514,7 +523,7 @@ class _StageReader:
         if not shader:
             return None
         shader_id = shader.GetShaderId()
-        if shader_id == "UsdPreviewSurface":
+        if shader_id in ("UsdPreviewSurface", MIX_SHADER, ADD_SHADER):
             return None
         described = (f"has id {shader_id!r}" if shader_id
                      else f"has no id (implementation source {shader.GetImplementationSource()!r})")
@@ -538,9 +547,66 @@ class _StageReader:
         return len(self.materials) - 1
 
     def _add_surface(self, name: str, material: UsdShade.Material) -> int:
-        """A UsdPreviewSurface material's row, its textures bound to it."""
+        """A material's row: a UsdPreviewSurface's, its textures bound to it, or a mixture's (`_add_mixture`)."""
+        shader = material.ComputeSurfaceSource()[0]
+        if shader and shader.GetShaderId() in (MIX_SHADER, ADD_SHADER):
+            return self._add_mixture(name, shader)
+        return self._add_preview_surface(name, shader)
+
+    def _add_mixture(self, name: str, shader: UsdShade.Shader) -> int:
+        """A troupe:MixShader or troupe:AddShader tree: a row of its own for each UsdPreviewSurface at its leaves,
+        the material's closures (render/closures.py) weighted down the tree, and the material's own row, which
+        holds the weighted sum of the leaves' emission and scatters nothing itself."""
+        leaves: list[tuple[UsdShade.Shader, np.ndarray]] = []
+        self._closure_leaves(name, shader, np.ones(3), leaves, depth=0)
+        emission = np.zeros(3)
+        closures = []
+        for leaf, weight in leaves:
+            row = self._add_preview_surface(f"{name}:{leaf.GetPath().MakeRelativePath(Sdf.Path(name))}", leaf)
+            values = self.materials[row]
+            emission += weight * np.asarray(_rgb(values["emissiveColor"]))
+            if layout.EMISSION in self.textures.bindings.get(row, {}):
+                self.warn(f"{name}: {leaf.GetPath()}'s emission texture is not read inside a mixture; its mean "
+                          "is used")
+            if _scatters(values) or self.textures.bindings.get(row):
+                closures.append((row, *weight))
+        own = self._add_material(name, dict(_PREVIEW_FALLBACKS, diffuseColor=(0.0, 0.0, 0.0),
+                                            emissiveColor=tuple(emission)))
+        self.closures.extend((own, row, r, g, b) for row, r, g, b in closures)
+        if not closures:  # nothing scatters: the material is its own row, black apart from its emission
+            self.closures.append((own, own, 0.0, 0.0, 0.0))
+        return own
+
+    def _closure_leaves(self, name: str, shader: UsdShade.Shader, weight: np.ndarray, leaves: list,
+                        depth: int) -> None:
+        shader_id = shader.GetShaderId()
+        if shader_id == "UsdPreviewSurface":
+            leaves.append((shader, weight))
+            return
+        if shader_id not in (MIX_SHADER, ADD_SHADER):
+            self.warn(f"{name}: {shader.GetPath()} has id {shader_id!r}, which a mixture cannot hold; left out")
+            return
+        if depth > MAX_MIXTURE_DEPTH:
+            raise SceneError(f"{self.name}: {name}: mixtures nested deeper than {MAX_MIXTURE_DEPTH} at "
+                             f"{shader.GetPath()} (a cycle?)")
+        if shader_id == MIX_SHADER:
+            fac = self._input_value(name, shader.GetInput("fac")) if shader.GetInput("fac") else None
+            fac = min(max(float(0.5 if fac is None else fac), 0.0), 1.0)
+            sides = (("shader1", 1.0 - fac), ("shader2", fac))
+        else:
+            sides = (("shader1", 1.0), ("shader2", 1.0))
+        for input_name, share in sides:
+            source = _connected_shader(shader.GetInput(input_name))
+            if source is None:
+                # Blender's Mix and Add Shader: an unconnected side is no shader, which scatters and emits nothing.
+                continue
+            if share > 0.0:
+                self._closure_leaves(name, source, weight * share, leaves, depth + 1)
+
+    def _add_preview_surface(self, name: str, shader) -> int:
+        """A UsdPreviewSurface's row, its textures bound to it."""
         textured: list[tuple[str, UsdShade.Shader, str]] = []
-        values = self._preview_surface(material, textured)
+        values = self._preview_surface(name, shader, textured)
         row = self._add_material(name, values)
         if textured:
             from .images import ImageError  # OpenImageIO is loaded only for scenes with images
@@ -560,11 +626,9 @@ class _StageReader:
                       "only by its opaque part")
         return row
 
-    def _preview_surface(self, material: UsdShade.Material, textured: list) -> dict:
-        """The material's UsdPreviewSurface inputs; those read from a UsdUVTexture are added to `textured` as
+    def _preview_surface(self, name: str, shader, textured: list) -> dict:
+        """A material's UsdPreviewSurface inputs; those read from a UsdUVTexture are added to `textured` as
         (input name, texture shader, output name)."""
-        name = material.GetPath()
-        shader = material.ComputeSurfaceSource()[0]
         if not shader:
             self.warn(f"{name}: no surface shader; the UsdPreviewSurface fallbacks are used")
             return dict(_PREVIEW_FALLBACKS)
@@ -940,6 +1004,7 @@ class _StageReader:
                                       .reshape(-1, 3), 1.0) if glass else None,
             thin_walled=np.array([bool(m["troupe:thinWalled"]) for m in rows], bool) if glass else None,
             opacity_threshold=threshold if (threshold > 0).any() else None,
+            closures=np.array(self.closures, np.float64).reshape(-1, 5) if self.closures else None,
             ray_visibility=ray_visibility if (ray_visibility != SEEN_BY_ALL).any() else None,
             light_visibility=light_visibility if (light_visibility != SEEN_BY_ALL).any() else None,
             **textures,
@@ -977,6 +1042,22 @@ class _StageReader:
 
 
 # ---------------------------------------------------------------------------------------------------------------
+def _connected_shader(shader_input) -> UsdShade.Shader | None:
+    """The shader whose output drives `shader_input` (a mixture's side), or None."""
+    if not shader_input or not shader_input.HasConnectedSource():
+        return None
+    source = shader_input.GetConnectedSource()[0]
+    shader = UsdShade.Shader(source.GetPrim())
+    return shader if shader else None
+
+
+def _scatters(values: dict) -> bool:
+    """Whether a UsdPreviewSurface reflects or transmits anything (an Emission alone does not)."""
+    specular = _rgb(values["specularColor"]) if bool(values["useSpecularWorkflow"]) else (1.0,)
+    return max(_rgb(values["diffuseColor"])) > 0.0 or float(values["metallic"]) > 0.0 or max(specular) > 0.0 or \
+        float(values["opacity"]) < 1.0
+
+
 def _surface_source(material: UsdShade.Material, context: str):
     """The shader behind the material's surface output for one render context (pxr's signature takes one token or,
     in some releases, a list of them)."""

@@ -1,0 +1,155 @@
+"""Materials that are mixtures of BSDFs (Mix Shader, Add Shader; render/closures.py): the closure a hit scatters
+as, picked in proportion to its weight; the loader's reading of troupe:MixShader and troupe:AddShader trees; and
+white furnaces, where a mixture's image is the weighted sum of its closures' exactly and a Mix never gains
+energy."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from pxr import Sdf, Usd, UsdShade
+
+from chi2 import chi2_survival, sidak_level
+from test_tracer import render
+from troupe.backend.render import closures
+from troupe.backend.scene.usd_loader import ADD_SHADER, MIX_SHADER, SceneError, load_usd
+from troupe.scenes.catalog import scene_path
+
+FURNACE_MATERIAL = "/Furnace/Looks/White"
+
+
+def test_a_closure_is_picked_in_proportion_to_its_weight_and_scaled_by_weight_over_probability():
+    table = np.array([[0, 0, 3, 5], [1, 0.5, 0.5, 0.5], [0, 0, 0, 0], [2, 1, 2, 0.0]])  # material 0: rows 0, 1, 2, 3
+    spans, listed = closures.tables(np.column_stack([np.zeros(4), table]), 1)
+    assert spans.tolist() == [[0, 4]] and listed.shape == (4, 4)
+    n = 200_000
+    rows, scales = closures.pick_array(spans, listed, 0, np.random.default_rng(3).random(n))
+    weights = listed[:, 1:].sum(axis=1)
+    expected = n * weights / weights.sum()
+    observed = np.array([np.count_nonzero(rows == r) for r in (0, 1, 2)])
+    keep = expected[[0, 1, 3]]  # the zero-weight closure is never picked
+    assert np.count_nonzero(rows == -1) == 0
+    statistic = float(((observed - keep) ** 2 / keep).sum())
+    assert chi2_survival(statistic, 2) > sidak_level(0.01, 1), (observed, keep)
+    for row, closure in ((0, 0), (1, 1), (2, 3)):
+        picked = scales[rows == row]
+        np.testing.assert_allclose(picked, np.broadcast_to(listed[closure, 1:] * weights.sum() / weights[closure],
+                                                           picked.shape))
+    # The estimate's expectation is the weighted sum: scale × (the picked closure's value) averages to Σ weights.
+    np.testing.assert_allclose(scales.mean(axis=0), listed[:, 1:].sum(axis=0), rtol=0.02)
+
+
+def test_a_material_whose_weights_are_all_zero_scatters_nothing():
+    spans, listed = closures.tables(np.array([[0, 0, 0.0, 0.0, 0.0]]), 2)
+    assert spans.tolist() == [[0, 1], [0, 0]]
+    rows, scales = closures.pick_array(spans, listed, 0, np.array([0.0, 0.5, 0.999]))
+    assert rows.tolist() == [-1, -1, -1] and not scales.any()
+
+
+def test_closures_of_a_material_must_be_together():
+    with pytest.raises(ValueError, match="grouped by material"):
+        closures.tables(np.array([[1, 0, 1, 1, 1.0], [0, 1, 1, 1, 1.0], [1, 2, 1, 1, 1.0]]), 2)
+
+
+# --- stages ---
+def _surface(stage, path: str, color, emission=(0.0, 0.0, 0.0)) -> UsdShade.Shader:
+    shader = UsdShade.Shader.Define(stage, path)
+    shader.CreateIdAttr("UsdPreviewSurface")
+    shader.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).Set(tuple(color))
+    shader.CreateInput("emissiveColor", Sdf.ValueTypeNames.Color3f).Set(tuple(emission))
+    shader.CreateInput("useSpecularWorkflow", Sdf.ValueTypeNames.Int).Set(1)
+    shader.CreateInput("specularColor", Sdf.ValueTypeNames.Color3f).Set((0.0, 0.0, 0.0))
+    shader.CreateOutput("surface", Sdf.ValueTypeNames.Token)
+    return shader
+
+
+def _combine(stage, path: str, kind: str, first, second, fac: float | None = None) -> UsdShade.Shader:
+    shader = UsdShade.Shader.Define(stage, path)
+    shader.CreateIdAttr(kind)
+    if fac is not None:
+        shader.CreateInput("fac", Sdf.ValueTypeNames.Float).Set(fac)
+    for name, side in (("shader1", first), ("shader2", second)):
+        if side is not None:
+            shader.CreateInput(name, Sdf.ValueTypeNames.Token).ConnectToSource(side.ConnectableAPI(), "surface")
+    shader.CreateOutput("surface", Sdf.ValueTypeNames.Token)
+    return shader
+
+
+def furnace_with(tmp_path, build) -> str:
+    """The white furnace with its sphere's material replaced by what `build(stage, material_path)` returns."""
+    stage = Usd.Stage.Open(str(scene_path("furnace")))
+    material = UsdShade.Material.Get(stage, FURNACE_MATERIAL)
+    stage.RemovePrim(f"{FURNACE_MATERIAL}/PreviewSurface")
+    top = build(stage, FURNACE_MATERIAL)
+    material.CreateSurfaceOutput().ConnectToSource(top.ConnectableAPI(), "surface")
+    path = tmp_path / "furnace.usda"
+    stage.GetRootLayer().Export(str(path))
+    return str(path)
+
+
+def mix_of(first, second, fac):
+    def build(stage, at):
+        return _combine(stage, f"{at}/Mix", MIX_SHADER, _surface(stage, f"{at}/A", first),
+                        _surface(stage, f"{at}/B", second), fac)
+    return build
+
+
+def sphere_mean(scene, spp=256) -> float:
+    # The sphere fills the middle of the view; the furnace's dome is 1 everywhere.
+    return float(render(scene, spp, max_depth=-1, window=(24, 24, 40, 40)).mean())
+
+
+def test_the_loader_reads_a_mix_shader_tree_into_weighted_closures(tmp_path):
+    def build(stage, at):
+        red, green = _surface(stage, f"{at}/Red", (1, 0, 0)), _surface(stage, f"{at}/Green", (0, 1, 0))
+        glow = _surface(stage, f"{at}/Glow", (0, 0, 0), emission=(4, 4, 4))
+        inner = _combine(stage, f"{at}/Inner", MIX_SHADER, red, green, 0.25)
+        return _combine(stage, f"{at}/Outer", ADD_SHADER, inner, _combine(stage, f"{at}/Half", MIX_SHADER, glow,
+                                                                         None, 0.5))
+    scene = load_usd(furnace_with(tmp_path, build))
+    own = scene.material_ids[0]
+    listed = scene.closures[scene.closures[:, 0] == own]
+    names = [scene.material_names[int(row)] for row in listed[:, 1]]
+    assert names == [f"{FURNACE_MATERIAL}:Red", f"{FURNACE_MATERIAL}:Green"]  # the Emission scatters nothing
+    np.testing.assert_allclose(listed[:, 2:], [[0.75] * 3, [0.25] * 3])
+    # The glow's half of the mix of it and nothing: its emission halved, in the material's own row.
+    np.testing.assert_allclose(scene.emission[own], [2.0, 2.0, 2.0])
+    assert not scene.base_color[own].any()
+
+
+def test_a_mixture_nested_in_a_cycle_is_a_clear_error(tmp_path):
+    def build(stage, at):
+        loop = _combine(stage, f"{at}/Loop", ADD_SHADER, None, None)
+        loop.CreateInput("shader1", Sdf.ValueTypeNames.Token).ConnectToSource(loop.ConnectableAPI(), "surface")
+        return loop
+    with pytest.raises(SceneError, match="nested deeper"):
+        load_usd(furnace_with(tmp_path, build))
+
+
+@pytest.mark.parametrize("fac", [0.0, 0.3, 1.0])
+def test_a_mix_in_a_white_furnace_is_the_weighted_sum_of_its_closures_and_gains_no_energy(tmp_path, fac):
+    scene = load_usd(furnace_with(tmp_path, mix_of((1, 1, 1), (0.5, 0.5, 0.5), fac)))
+    expected = (1.0 - fac) * 1.0 + fac * 0.5
+    mean = sphere_mean(scene)
+    assert abs(mean - expected) < 0.01 and mean <= 1.0 + 0.005
+
+
+def test_an_add_shader_adds_its_closures_light_as_cycles_does(tmp_path):
+    def build(stage, at):
+        return _combine(stage, f"{at}/Add", ADD_SHADER, _surface(stage, f"{at}/A", (0.5, 0.5, 0.5)),
+                        _surface(stage, f"{at}/B", (0.25, 0.25, 0.25)))
+    scene = load_usd(furnace_with(tmp_path, build))
+    # A convex sphere sees only the dome, so one bounce: 0.5 + 0.25 of the dome's 1.
+    assert abs(sphere_mean(scene) - 0.75) < 0.01
+
+
+def test_a_mix_of_two_diffuse_closures_renders_as_one_diffuse_of_the_mixed_albedo(tmp_path):
+    mixed = load_usd(furnace_with(tmp_path, mix_of((0.9, 0.2, 0.1), (0.1, 0.6, 0.9), 0.4)))
+    (tmp_path / "plain").mkdir()
+
+    def plain(stage, at):
+        return _surface(stage, f"{at}/Plain", 0.6 * np.array([0.9, 0.2, 0.1]) + 0.4 * np.array([0.1, 0.6, 0.9]))
+    single = load_usd(furnace_with(tmp_path / "plain", plain))
+    a = render(mixed, 256, max_depth=-1, window=(24, 24, 40, 40)).mean(axis=(0, 1))
+    b = render(single, 256, max_depth=-1, window=(24, 24, 40, 40)).mean(axis=(0, 1))
+    np.testing.assert_allclose(a, b, atol=0.01)
+    assert not np.allclose(a, [0.9, 0.2, 0.1], atol=0.05)  # neither closure alone
