@@ -100,6 +100,8 @@ class Surface:
     opacity: float = 1.0
     transmission_color: tuple[float, float, float] | None = None
     thin_walled: bool = False
+    # Cycles' Glossy BSDF: a metal-like lobe of its colour without Fresnel (troupe:glossy).
+    glossy: bool = False
     # Image textures by UsdPreviewSurface input; a textured opacity with a threshold is a cut-out (Principled Alpha).
     textures: dict[str, TextureInput] = field(default_factory=dict)
     opacity_threshold: float = 0.0
@@ -315,6 +317,20 @@ def convert_glass(node, name, warn) -> Surface:
                    transmission_color=_value(node, name, warn, "Color"))
 
 
+def convert_glossy(node, name, warn) -> Surface:
+    """Cycles' Glossy BSDF (Blender 4+'s merges the Anisotropic BSDF into it): GGX of its roughness reflecting its
+    colour at every angle; an anisotropy is not modelled."""
+    surface = Surface(name=name, metallic=1.0, roughness=_value(node, name, warn, "Roughness"), glossy=True)
+    surface.diffuse = _own_value(node, name, warn, surface, "diffuseColor", "Color")
+    anisotropy = _value(node, name, warn, "Anisotropy", default=0.0)
+    if anisotropy:
+        warn(f"material '{name}': Glossy BSDF anisotropy {anisotropy:g} is rendered isotropic")
+    normal = normal_map_input(node.inputs["Normal"], f"material '{name}'", warn)
+    if normal is not None:
+        surface.textures["normal"] = normal
+    return surface
+
+
 def convert_emission(node, name, warn) -> Surface:
     surface = Surface(name=name, diffuse=(0.0, 0.0, 0.0), roughness=1.0, specular=(0.0, 0.0, 0.0))
     color = _own_value(node, name, warn, surface, "emissiveColor", "Color")
@@ -329,6 +345,8 @@ SHADER_CONVERTERS = {
     "ShaderNodeBsdfPrincipled": convert_principled,
     "ShaderNodeBsdfDiffuse": convert_diffuse,
     "ShaderNodeBsdfGlass": convert_glass,
+    "ShaderNodeBsdfGlossy": convert_glossy,  # Blender 3.x
+    "ShaderNodeBsdfAnisotropic": convert_glossy,
     "ShaderNodeEmission": convert_emission,
 }
 
@@ -773,6 +791,8 @@ def _write_preview_surface(stage, path: Sdf.Path, surface: Surface) -> UsdShade.
             Gf.Vec3f(*surface.transmission_color))
         if surface.thin_walled:
             shader.CreateInput("troupe:thinWalled", Sdf.ValueTypeNames.Bool).Set(True)
+    if surface.glossy:
+        shader.CreateInput("troupe:glossy", Sdf.ValueTypeNames.Bool).Set(True)
     if surface.opacity_threshold > 0.0:
         shader.CreateInput("opacityThreshold", Sdf.ValueTypeNames.Float).Set(surface.opacity_threshold)
     write_textures(stage, path, shader, surface.textures)

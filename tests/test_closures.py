@@ -153,3 +153,40 @@ def test_a_mix_of_two_diffuse_closures_renders_as_one_diffuse_of_the_mixed_albed
     b = render(single, 256, max_depth=-1, window=(24, 24, 40, 40)).mean(axis=(0, 1))
     np.testing.assert_allclose(a, b, atol=0.01)
     assert not np.allclose(a, [0.9, 0.2, 0.1], atol=0.05)  # neither closure alone
+
+
+def glossy_ball(color, glossy=True):
+    def build(stage, at):
+        shader = UsdShade.Shader.Define(stage, f"{at}/Gloss")
+        shader.CreateIdAttr("UsdPreviewSurface")
+        shader.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).Set((color,) * 3)
+        shader.CreateInput("metallic", Sdf.ValueTypeNames.Float).Set(1.0)
+        shader.CreateInput("roughness", Sdf.ValueTypeNames.Float).Set(0.5)
+        shader.CreateInput("troupe:glossy", Sdf.ValueTypeNames.Bool).Set(glossy)
+        shader.CreateOutput("surface", Sdf.ValueTypeNames.Token)
+        return shader
+    return build
+
+
+def test_a_glossy_bsdf_reflects_its_colour_at_every_angle_without_fresnel(tmp_path):
+    images = {}
+    for key, color, glossy in (("half", 0.5, True), ("white", 1.0, True), ("metal", 0.5, False)):
+        (tmp_path / key).mkdir()
+        scene = load_usd(furnace_with(tmp_path / key, glossy_ball(color, glossy)))
+        images[key] = render(scene, 64, max_depth=2)  # one bounce: the whole ball, its rim seen at grazing angles
+    ball = images["white"].mean(axis=2) < 0.999  # the dome is 1 around it
+    assert ball.mean() > 0.2
+    # Pixels wholly on the ball, two pixels in from its silhouette (a pixel's samples that miss it see the dome).
+    inside = ball.copy()
+    for _ in range(2):
+        shrunk = inside.copy()
+        for dy in (-1, 0, 1):
+            for dx in (-1, 0, 1):
+                shrunk &= np.roll(np.roll(inside, dy, axis=0), dx, axis=1)
+        inside = shrunk
+    assert inside.sum() > 500
+    # No Fresnel: the lobe is linear in its colour, path for path (the same directions whatever the colour).
+    np.testing.assert_allclose(images["half"][inside], 0.5 * images["white"][inside], rtol=1e-6, atol=1e-7)
+    # A metal of the same colour rises towards white at grazing angles (Schlick), so it reflects more.
+    assert images["metal"][ball].mean() > images["half"][ball].mean() * 1.02
+    assert images["white"].mean() <= 1.0 + 1e-6  # single-scattering GGX never gains energy

@@ -80,6 +80,9 @@ class SceneData:
     ior: np.ndarray | None = None  # (M,) float32
     transmission_color: np.ndarray | None = None  # (M, 3) float32
     thin_walled: np.ndarray | None = None  # (M,) bool: troupe:thinWalled, a sheet rather than a solid's boundary
+    # (M,) bool, troupe:glossy (None: no material is): the specular lobe reflects its colour at every angle, without
+    # Fresnel, as Cycles' Glossy BSDF does.
+    glossy: np.ndarray | None = None
     # Image textures (None: no material has one). `texcoords` are each triangle's corners' st (T, 3, 2) float32, in
     # the geometry's group. The images are packed once each as `scene/images.py` lays them out (`texture_texels`,
     # `texture_table`), and `material_textures` (M, CHANNELS, BINDING) float64 says, per material and input, which

@@ -100,6 +100,8 @@ _PREVIEW_FALLBACKS = {
     # glass is a thin sheet (a window pane: one surface that light crosses on its line, bsdfs/thin_dielectric.py)
     # rather than the boundary of a solid.
     "troupe:transmissionColor": (1.0, 1.0, 1.0), "troupe:thinWalled": False,
+    # Also Troupe's own: a specular lobe without Fresnel, its colour reflected at every angle (Cycles' Glossy BSDF).
+    "troupe:glossy": False,
 }
 # Shaders of Troupe's own namespace that combine surfaces, as Blender's Mix Shader and Add Shader do: inputs
 # `shader1` and `shader2` connected to the `outputs:surface` of a UsdPreviewSurface or of another of these, and for
@@ -994,6 +996,7 @@ class _StageReader:
         glass_textured = textures["material_textures"] is not None and bool(
             ((textures["material_textures"][:, layout.OPACITY, layout.IMAGE] >= 0) & (threshold == 0)).any())
         glass = bool(transmission.any()) or glass_textured
+        glossy = np.array([bool(m["troupe:glossy"]) for m in rows], bool)
         return SceneData(
             triangles=triangles, normals=normals, material_ids=material_ids, double_sided=double_sided,
             base_color=_clean(base, 1.0), emission=_clean(emission, None), metallic=_clean(metallic, 1.0),
@@ -1003,6 +1006,7 @@ class _StageReader:
             transmission_color=_clean(np.array([_rgb(m["troupe:transmissionColor"]) for m in rows], np.float32)
                                       .reshape(-1, 3), 1.0) if glass else None,
             thin_walled=np.array([bool(m["troupe:thinWalled"]) for m in rows], bool) if glass else None,
+            glossy=glossy if glossy.any() else None,
             opacity_threshold=threshold if (threshold > 0).any() else None,
             closures=np.array(self.closures, np.float64).reshape(-1, 5) if self.closures else None,
             ray_visibility=ray_visibility if (ray_visibility != SEEN_BY_ALL).any() else None,

@@ -15,8 +15,11 @@ reflects or lets a path through on its own line). The `scatter*1` functions are 
 crosses the surface into the medium or out of it (eta is the relative index of that crossing); an opaque material
 (w = 0) takes the same path through them as without glass.
 
+Glossy (troupe:glossy, Cycles' Glossy BSDF): the specular lobe reflects its F0 at every angle, without Schlick's
+rise towards white at grazing angles (`schlick1` of 1 is 1, so the lobe is GGX's with F0 as a factor).
+
 A material is one row of the table that `material_table` builds (DIFFUSE, COAT_F0, F0, ALPHA, P_SPECULAR, GLASS,
-ETA, TINT, THIN, and the inputs the first five derive from: BASE, METALLIC, ROUGHNESS); the scalar functions take the
+ETA, TINT, THIN, GLOSSY, and the inputs the first five derive from: BASE, METALLIC, ROUGHNESS); the scalar functions take the
 table and a row index and are what the kernel calls, the array forms loop over them. Where an image texture feeds
 an input, the kernel copies the row, sets the input from the texture and calls `derive1`, which recomputes the
 derived columns as `material_table` does.
@@ -30,9 +33,9 @@ from ..sampling import luminance
 from . import dielectric, ggx, lambert, thin_dielectric
 
 # Columns of a material row.
-DIFFUSE, COAT_F0, F0, ALPHA, P_SPECULAR, GLASS, ETA, TINT, BASE, METALLIC, ROUGHNESS, THIN = (
-    0, 3, 6, 9, 10, 11, 12, 13, 16, 19, 20, 21)
-ROW = 22
+DIFFUSE, COAT_F0, F0, ALPHA, P_SPECULAR, GLASS, ETA, TINT, BASE, METALLIC, ROUGHNESS, THIN, GLOSSY = (
+    0, 3, 6, 9, 10, 11, 12, 13, 16, 19, 20, 21, 22)
+ROW = 23
 LUMINANCE = (0.2126, 0.7152, 0.0722)  # sampling.luminance's weights
 
 
@@ -51,16 +54,17 @@ def material_table(scene) -> np.ndarray:
     p_specular = np.where(w_total > 0, w_spec / np.where(w_total > 0, w_total, 1.0), 0.0)
     count = len(base)
     # A scene's materials without glass may not name its arrays at all (a test's plain namespace of materials).
-    transmission, ior, tint, thin = (getattr(scene, n, None) for n in ("transmission", "ior", "transmission_color",
-                                                                       "thin_walled"))
+    transmission, ior, tint, thin, glossy = (getattr(scene, n, None) for n in (
+        "transmission", "ior", "transmission_color", "thin_walled", "glossy"))
     glass = np.zeros(count) if transmission is None else transmission.astype(np.float64)
     thin = np.zeros(count) if thin is None else thin.astype(np.float64)
     eta = np.full(count, 1.5) if ior is None else ior.astype(np.float64)
     tint = np.ones((count, 3)) if tint is None else tint.astype(np.float64)
+    glossy = np.zeros(count) if glossy is None else glossy.astype(np.float64)
     roughness = scene.roughness.astype(np.float64)[:, None]
     return np.ascontiguousarray(np.concatenate([diffuse, dielectric_f0, f0, alpha[:, None], p_specular[:, None],
                                                 glass[:, None], eta[:, None], tint, base, metallic, roughness,
-                                                thin[:, None]],
+                                                thin[:, None], glossy[:, None]],
                                                axis=1))
 
 
@@ -105,8 +109,12 @@ def eval1(table, m, wox, woy, woz, wix, wiy, wiz):
     r, g, b = diffuse_albedo1(table, m, woz, wiz)
     r, g, b = r * cos_i, g * cos_i, b * cos_i
     if table[m, P_SPECULAR] > 0.0:
-        sr, sg, sb = ggx.eval1(table[m, F0], table[m, F0 + 1], table[m, F0 + 2], table[m, ALPHA],
-                               wox, woy, woz, wix, wiy, wiz)
+        if table[m, GLOSSY] > 0.0:
+            s = ggx.eval1(1.0, 1.0, 1.0, table[m, ALPHA], wox, woy, woz, wix, wiy, wiz)[0]
+            sr, sg, sb = s * table[m, F0], s * table[m, F0 + 1], s * table[m, F0 + 2]
+        else:
+            sr, sg, sb = ggx.eval1(table[m, F0], table[m, F0 + 1], table[m, F0 + 2], table[m, ALPHA],
+                                   wox, woy, woz, wix, wiy, wiz)
         r, g, b = r + sr, g + sg, b + sb
     return r, g, b
 
