@@ -110,12 +110,20 @@ class Surface:
 @dataclass
 class Mixture:
     """A Mix Shader (`fac`: 0 the first side alone, 1 the second) or an Add Shader (`fac` None) of two sides, each
-    a Surface, another Mixture, or None where nothing is connected."""
+    a Surface, another Mixture, or None where nothing is connected. `angle`: the Fac read from a Fresnel node
+    ("fresnel", its IOR) or a Layer Weight node ("layer_fresnel" or "layer_facing", its Blend) instead."""
 
     name: str
     first: Surface | Mixture | None
     second: Surface | Mixture | None
     fac: float | None = None
+    angle: tuple[str, float] | None = None
+
+
+# The Fac sources a Mix Shader's closures evaluate at each hit: Blender's node and output (identifier) → the kind,
+# and the node's input that is its parameter (see the loader's FRESNEL_NODE).
+ANGLE_FACS = {("ShaderNodeFresnel", "Fac"): ("fresnel", "IOR"), ("ShaderNodeLayerWeight", "Fresnel"):
+              ("layer_fresnel", "Blend"), ("ShaderNodeLayerWeight", "Facing"): ("layer_facing", "Blend")}
 
 
 @dataclass
@@ -385,8 +393,19 @@ def convert_shader(shader, name, warn) -> Surface | Mixture:
     if shader.bl_idname in ("ShaderNodeMixShader", "ShaderNodeAddShader"):
         sides = [_linked_from(socket) for socket in shader.inputs if socket.type == "SHADER"]
         first, second = (None if side is None else convert_shader(side, name, warn) for side in sides[:2])
-        fac = _value(shader, name, warn, "Fac") if shader.bl_idname == "ShaderNodeMixShader" else None
-        return Mixture(name=name, first=first, second=second, fac=fac)
+        if shader.bl_idname == "ShaderNodeAddShader":
+            return Mixture(name=name, first=first, second=second)
+        source = from_socket(shader.inputs["Fac"])
+        angle = ANGLE_FACS.get((source.node.bl_idname, source.identifier)) if source is not None else None
+        if angle is None:
+            return Mixture(name=name, first=first, second=second, fac=_value(shader, name, warn, "Fac"))
+        kind, parameter = angle
+        node = source.node
+        if _linked_from(node.inputs["Normal"]) is not None:
+            warn(f"material '{name}': the Normal of '{node.name}' ({node.bl_idname}) is not read; the shading "
+                 "normal is used")
+        return Mixture(name=name, first=first, second=second, fac=shader.inputs["Fac"].default_value,
+                       angle=(kind, _value(node, name, warn, parameter)))
     converter = SHADER_CONVERTERS.get(shader.bl_idname)
     if converter is None:
         warn(f"material '{name}': shader node '{shader.name}' ({shader.bl_idname}) is not supported; "
@@ -753,7 +772,15 @@ def _write_mixture(stage, path: Sdf.Path, mixture: Mixture, count: list[int]) ->
                                                             else f"Add{index}"))
     shader.CreateIdAttr("troupe:MixShader" if mixture.fac is not None else "troupe:AddShader")
     if mixture.fac is not None:
-        shader.CreateInput("fac", Sdf.ValueTypeNames.Float).Set(mixture.fac)
+        fac = shader.CreateInput("fac", Sdf.ValueTypeNames.Float)
+        fac.Set(mixture.fac)
+        if mixture.angle is not None:
+            kind, parameter = mixture.angle
+            node = UsdShade.Shader.Define(stage, path.AppendChild(f"Fac{index}"))
+            node.CreateIdAttr("troupe:Fresnel" if kind == "fresnel" else "troupe:LayerWeight")
+            node.CreateInput("ior" if kind == "fresnel" else "blend", Sdf.ValueTypeNames.Float).Set(parameter)
+            output = {"fresnel": "fac", "layer_fresnel": "fresnel", "layer_facing": "facing"}[kind]
+            fac.ConnectToSource(node.ConnectableAPI(), output)
     for input_name, side in (("shader1", mixture.first), ("shader2", mixture.second)):
         if side is None:
             continue

@@ -339,7 +339,8 @@ def trace_unit(scene, scratch, corners, face_normals, vertex_normals, smooth, ma
                     if options[ANY_MIXTURE] and closure_spans[m, 1] > 0:
                         # A Mix or Add Shader: this hit scatters as one of its closures (see closures.py).
                         m, pr, pg, pb = closures.pick1(closure_spans, closure_table, m,
-                                                       draw1(sampler, key0, key1, dim + CLOSURE))
+                                                       draw1(sampler, key0, key1, dim + CLOSURE),
+                                                       abs(dx * sx + dy * sy + dz * sz), not entering)
                         if m < 0:
                             break
                         br, bg, bb = br * pr, bg * pg, bb * pb

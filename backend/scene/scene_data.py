@@ -19,6 +19,9 @@ LIGHT_KIND_NAMES = ("RectLight", "DiskLight", "SphereLight", "DistantLight", "Do
 SEEN_BY_CAMERA, SEEN_BY_DIFFUSE, SEEN_BY_GLOSSY, SEEN_BY_TRANSMISSION, SEEN_BY_SHADOW = 1, 2, 4, 8, 16
 SEEN_BY_ALL = 31
 RAY_KINDS = ("camera", "diffuse", "glossy", "transmission", "shadow")
+# What a closure's factor reads of the viewing angle (`SceneData.closures`, render/closures.py): nothing (a constant
+# Mix Fac), Blender's Fresnel node, its Layer Weight node's Fresnel or Facing output.
+FAC_CONSTANT, FAC_FRESNEL, FAC_LAYER_FRESNEL, FAC_LAYER_FACING = range(4)
 
 
 @dataclass
@@ -93,9 +96,10 @@ class SceneData:
     texture_table: np.ndarray | None = None
     material_textures: np.ndarray | None = None
     opacity_threshold: np.ndarray | None = None
-    # Materials that are sums of weighted BSDFs (Mix Shader, Add Shader; None: none is): (C, 5) float64 rows
-    # [material, closure row, weight r, g, b], grouped by material, each closure a row of the material arrays that
-    # the material's hits scatter as (render/closures.py); the material's own row holds its emission.
+    # Materials that are sums of weighted BSDFs (Mix Shader, Add Shader; None: none is): (C, 9) float64 rows
+    # [material, closure row, weight r, g, b, FAC_* kind, its parameter, offset, slope], grouped by material, each
+    # closure a row of the material arrays that the material's hits scatter as, its weight times offset + slope ×
+    # (what the kind reads of the viewing angle) (render/closures.py); the material's own row holds its emission.
     closures: np.ndarray | None = None
     # Ray visibility (SEEN_BY_* bits; None: every ray sees everything): per triangle (T,) uint8, and per light
     # (L,) uint8, of which only SEEN_BY_CAMERA may be off (the loader warns about the other kinds on lights).

@@ -69,8 +69,8 @@ import numpy as np
 from pxr import Sdf, Usd, UsdGeom, UsdLux, UsdRender, UsdShade
 
 from . import texture_bindings as layout
-from .scene_data import DISK, DISTANT, DOME, RAY_KINDS, RECT, SEEN_BY_ALL, SEEN_BY_CAMERA, SEEN_BY_SHADOW, SPHERE, \
-    Camera, SceneData
+from .scene_data import DISK, DISTANT, DOME, FAC_CONSTANT, FAC_FRESNEL, FAC_LAYER_FACING, FAC_LAYER_FRESNEL, \
+    RAY_KINDS, RECT, SEEN_BY_ALL, SEEN_BY_CAMERA, SEEN_BY_SHADOW, SPHERE, Camera, SceneData
 from .usd_textures import MISSING_MODES, MISSING_RGBA, StageTextures, texture_source
 
 log = logging.getLogger(__name__)
@@ -107,7 +107,11 @@ _PREVIEW_FALLBACKS = {
 # `shader1` and `shader2` connected to the `outputs:surface` of a UsdPreviewSurface or of another of these, and for
 # the mix a float `fac` (0: shader1 alone, 1: shader2 alone). A material's outputs:surface may connect to one.
 MIX_SHADER, ADD_SHADER = "troupe:MixShader", "troupe:AddShader"
+# What a MixShader's fac may connect to besides a value: Blender's Fresnel node (input `ior`, output `fac`) and
+# Layer Weight node (input `blend`, outputs `fresnel` and `facing`), evaluated at each hit (render/closures.py).
+FRESNEL_NODE, LAYER_WEIGHT_NODE = "troupe:Fresnel", "troupe:LayerWeight"
 MAX_MIXTURE_DEPTH = 64
+_CONSTANT_FACTOR = (FAC_CONSTANT, 0.0, 1.0, 0.0)  # closures' (kind, parameter, offset, slope) of a factor that is 1
 # Inputs that change nothing while they hold their fallback; any other value is unsupported and warned about.
 # The rest are either rendered or rightly ignored by a path tracer: occlusion is a rasteriser's hint, and
 # clearcoatRoughness and opacityThreshold only act through clearcoat and opacity.
@@ -559,31 +563,38 @@ class _StageReader:
         """A troupe:MixShader or troupe:AddShader tree: a row of its own for each UsdPreviewSurface at its leaves,
         the material's closures (render/closures.py) weighted down the tree, and the material's own row, which
         holds the weighted sum of the leaves' emission and scatters nothing itself."""
-        leaves: list[tuple[UsdShade.Shader, np.ndarray]] = []
-        self._closure_leaves(name, shader, np.ones(3), leaves, depth=0)
+        leaves: list[tuple[UsdShade.Shader, np.ndarray, tuple]] = []
+        self._closure_leaves(name, shader, np.ones(3), _CONSTANT_FACTOR, leaves, depth=0)
         emission = np.zeros(3)
         closures = []
-        for leaf, weight in leaves:
+        for leaf, weight, factor in leaves:
             row = self._add_preview_surface(f"{name}:{leaf.GetPath().MakeRelativePath(Sdf.Path(name))}", leaf)
             values = self.materials[row]
-            emission += weight * np.asarray(_rgb(values["emissiveColor"]))
+            emitted = weight * np.asarray(_rgb(values["emissiveColor"]))
+            if emitted.any() and factor != _CONSTANT_FACTOR:
+                self.warn(f"{name}: {leaf.GetPath()} emits through a Fac that depends on the viewing angle; its "
+                          "emission is weighted by the Fac's mean over the angles instead")
+                emitted *= factor[2] + 0.5 * factor[3]
+            emission += emitted
             if layout.EMISSION in self.textures.bindings.get(row, {}):
                 self.warn(f"{name}: {leaf.GetPath()}'s emission texture is not read inside a mixture; its mean "
                           "is used")
             if _scatters(values) or self.textures.bindings.get(row):
-                closures.append((row, *weight))
+                closures.append((row, *weight, *factor))
         own = self._add_material(name, dict(_PREVIEW_FALLBACKS, diffuseColor=(0.0, 0.0, 0.0),
                                             emissiveColor=tuple(emission)))
-        self.closures.extend((own, row, r, g, b) for row, r, g, b in closures)
+        self.closures.extend((own, *closure) for closure in closures)
         if not closures:  # nothing scatters: the material is its own row, black apart from its emission
-            self.closures.append((own, own, 0.0, 0.0, 0.0))
+            self.closures.append((own, own, 0.0, 0.0, 0.0, *_CONSTANT_FACTOR))
         return own
 
-    def _closure_leaves(self, name: str, shader: UsdShade.Shader, weight: np.ndarray, leaves: list,
+    def _closure_leaves(self, name: str, shader: UsdShade.Shader, weight: np.ndarray, factor: tuple, leaves: list,
                         depth: int) -> None:
+        """The UsdPreviewSurfaces under `shader`, each with its weight and angle factor (render/closures.py's
+        (kind, parameter, offset, slope))."""
         shader_id = shader.GetShaderId()
         if shader_id == "UsdPreviewSurface":
-            leaves.append((shader, weight))
+            leaves.append((shader, weight, factor))
             return
         if shader_id not in (MIX_SHADER, ADD_SHADER):
             self.warn(f"{name}: {shader.GetPath()} has id {shader_id!r}, which a mixture cannot hold; left out")
@@ -591,19 +602,42 @@ class _StageReader:
         if depth > MAX_MIXTURE_DEPTH:
             raise SceneError(f"{self.name}: {name}: mixtures nested deeper than {MAX_MIXTURE_DEPTH} at "
                              f"{shader.GetPath()} (a cycle?)")
+        sides = (("shader1", 1.0, factor), ("shader2", 1.0, factor))
         if shader_id == MIX_SHADER:
-            fac = self._input_value(name, shader.GetInput("fac")) if shader.GetInput("fac") else None
-            fac = min(max(float(0.5 if fac is None else fac), 0.0), 1.0)
-            sides = (("shader1", 1.0 - fac), ("shader2", fac))
-        else:
-            sides = (("shader1", 1.0), ("shader2", 1.0))
-        for input_name, share in sides:
+            angle = self._angle_fac(name, shader.GetInput("fac"))
+            if angle is not None and factor != _CONSTANT_FACTOR:
+                self.warn(f"{name}: {shader.GetPath()}'s Fac depends on the viewing angle inside another such "
+                          "mixture (not supported); 0.5 is used")
+                angle = (FAC_CONSTANT, 0.0)
+            if angle is not None and angle[0] != FAC_CONSTANT:
+                sides = (("shader1", 1.0, (*angle, 1.0, -1.0)), ("shader2", 1.0, (*angle, 0.0, 1.0)))
+            else:
+                fac = 0.5 if angle is not None else \
+                    (self._input_value(name, shader.GetInput("fac")) if shader.GetInput("fac") else None)
+                fac = min(max(float(0.5 if fac is None else fac), 0.0), 1.0)
+                sides = (("shader1", 1.0 - fac, factor), ("shader2", fac, factor))
+        for input_name, share, side_factor in sides:
             source = _connected_shader(shader.GetInput(input_name))
             if source is None:
                 # Blender's Mix and Add Shader: an unconnected side is no shader, which scatters and emits nothing.
                 continue
             if share > 0.0:
-                self._closure_leaves(name, source, weight * share, leaves, depth + 1)
+                self._closure_leaves(name, source, weight * share, side_factor, leaves, depth + 1)
+
+    def _angle_fac(self, name: str, fac) -> tuple[int, float] | None:
+        """(kind, parameter) of a Mix's Fac connected to troupe:Fresnel (its ior) or troupe:LayerWeight (its
+        blend; output fresnel or facing), else None."""
+        if not fac or not fac.HasConnectedSource():
+            return None
+        source, output, _ = fac.GetConnectedSource()
+        node = UsdShade.Shader(source.GetPrim())
+        node_id = node.GetShaderId() if node else None
+        if node_id == FRESNEL_NODE:
+            return FAC_FRESNEL, float(self._input_value(name, node.GetInput("ior")) or 1.5)
+        if node_id == LAYER_WEIGHT_NODE and output in ("fresnel", "facing"):
+            blend = float(self._input_value(name, node.GetInput("blend")) or 0.0) if node.GetInput("blend") else 0.5
+            return (FAC_LAYER_FRESNEL if output == "fresnel" else FAC_LAYER_FACING), blend
+        return None
 
     def _add_preview_surface(self, name: str, shader) -> int:
         """A UsdPreviewSurface's row, its textures bound to it."""
@@ -1008,7 +1042,7 @@ class _StageReader:
             thin_walled=np.array([bool(m["troupe:thinWalled"]) for m in rows], bool) if glass else None,
             glossy=glossy if glossy.any() else None,
             opacity_threshold=threshold if (threshold > 0).any() else None,
-            closures=np.array(self.closures, np.float64).reshape(-1, 5) if self.closures else None,
+            closures=np.array(self.closures, np.float64).reshape(-1, 9) if self.closures else None,
             ray_visibility=ray_visibility if (ray_visibility != SEEN_BY_ALL).any() else None,
             light_visibility=light_visibility if (light_visibility != SEEN_BY_ALL).any() else None,
             **textures,
