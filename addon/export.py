@@ -213,6 +213,8 @@ def _value(node, material_name, warn, *names, default=None):
     if socket is None:
         return default
     source = _linked_from(socket)
+    if source is not None and source.bl_idname in CONSTANT_NODES and socket.type in ("RGBA", "VALUE"):
+        return _constant(source, socket.type)
     if source is not None:
         warn(f"material '{material_name}': input '{socket.name}' of '{node.name}' is driven by '{source.name}' "
              f"({source.bl_idname}), which Troupe does not evaluate; using the input's own value")
@@ -221,6 +223,21 @@ def _value(node, material_name, warn, *names, default=None):
         return tuple(value)[:3]
     except TypeError:
         return float(value)
+
+
+CONSTANT_NODES = ("ShaderNodeRGB", "ShaderNodeValue")
+# Blender's implicit conversion of a colour to a float socket: the scene-linear (Rec. 709) luminance.
+LUMINANCE = (0.2126, 0.7152, 0.0722)
+
+
+def _constant(node, socket_type: str):
+    """An RGB or Value node's output as the socket it feeds reads it (a colour or a float), converted as Blender
+    converts a link between the two."""
+    value = node.outputs[0].default_value
+    if node.bl_idname == "ShaderNodeValue":
+        return float(value) if socket_type == "VALUE" else (float(value),) * 3
+    rgb = tuple(float(c) for c in tuple(value)[:3])
+    return rgb if socket_type == "RGBA" else sum(w * c for w, c in zip(LUMINANCE, rgb))
 
 
 def _ior_from_f0(f0: float) -> float:

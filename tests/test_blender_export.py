@@ -339,6 +339,27 @@ def test_principled_bsdf_values_and_unsupported_inputs_are_named():
     assert any("'Gold'" in w and "'Roughness'" in w and "Checker Texture" in w for w in result.warnings)
 
 
+def test_rgb_and_value_nodes_are_read_as_the_constants_they_are():
+    new_scene()
+    add_camera((0, -5, 0), (90, 0, 0))
+    material = principled("Painted")
+    nodes, links = material.node_tree.nodes, material.node_tree.links
+    bsdf = nodes["Principled BSDF"]
+    colour, value, grey = nodes.new("ShaderNodeRGB"), nodes.new("ShaderNodeValue"), nodes.new("ShaderNodeRGB")
+    colour.outputs[0].default_value = (0.1, 0.5, 0.9, 1.0)
+    value.outputs[0].default_value = 0.35
+    grey.outputs[0].default_value = (1.0, 0.0, 0.0, 1.0)
+    links.new(colour.outputs[0], bsdf.inputs["Base Color"])
+    links.new(value.outputs[0], bsdf.inputs["Roughness"])
+    links.new(grey.outputs[0], bsdf.inputs["Metallic"])  # a colour into a float: its luminance, as Blender links it
+    mesh_object("Tri", [(0, 0, 0), (1, 0, 0), (0, 1, 0)], [(0, 1, 2)], material)
+    result = export()
+    surface = bound_surface(result.stage.GetPrimAtPath("/World/Objects/Tri/slot0"))
+    np.testing.assert_allclose(surface["diffuseColor"], (0.1, 0.5, 0.9), rtol=1e-6)
+    assert surface["roughness"] == pytest.approx(0.35) and surface["metallic"] == pytest.approx(0.2126)
+    assert not any("'Painted'" in w for w in result.warnings)
+
+
 def test_transmissive_principled_and_glass_bsdfs_export_as_glass():
     new_scene()
     add_camera((0, -5, 0), (90, 0, 0))
