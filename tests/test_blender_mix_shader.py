@@ -90,36 +90,24 @@ def half_white():
     return material
 
 
-def plastic():
-    material, nodes, links, output = _material("Plastic")
-    blue = nodes.new("ShaderNodeBsdfDiffuse")
-    blue.inputs["Color"].default_value = (0.05, 0.15, 0.7, 1.0)
-    gloss = nodes.new("ShaderNodeBsdfGlossy")
-    gloss.inputs["Color"].default_value = (1.0, 1.0, 1.0, 1.0)
-    gloss.inputs["Roughness"].default_value = 0.3
-    gloss.distribution = "GGX"  # single scattering, as Troupe's GGX (not Cycles' multiscatter default)
-    mix = nodes.new("ShaderNodeMixShader")
-    mix.inputs["Fac"].default_value = 0.4
-    links.new(blue.outputs[0], mix.inputs[1])
-    links.new(gloss.outputs[0], mix.inputs[2])
-    links.new(mix.outputs[0], output.inputs["Surface"])
-    return material
-
-
-def by_angle(name, under, over, node_type, output, **inputs):
-    """A Mix Shader of `under` and `over` whose Fac is `node_type`'s `output` (a Fresnel or Layer Weight node)."""
+def mixed(name, under, over, fac=0.5, fac_from=None):
+    """A Mix Shader of `under` and `over` (each (node type, colour, roughness or None)), its Fac `fac` or, with
+    `fac_from` = (node type, output, inputs), a Fresnel or Layer Weight node's output."""
     material, nodes, links, output_node = _material(name)
     mix = nodes.new("ShaderNodeMixShader")
-    fac = nodes.new(node_type)
-    for key, value in inputs.items():
-        fac.inputs[key].default_value = value
-    links.new(fac.outputs[output], mix.inputs["Fac"])
+    mix.inputs["Fac"].default_value = fac
+    if fac_from is not None:
+        node_type, output, inputs = fac_from
+        source = nodes.new(node_type)
+        for key, value in inputs.items():
+            source.inputs[key].default_value = value
+        links.new(source.outputs[output], mix.inputs["Fac"])
     for side, (kind, color, roughness) in zip((1, 2), (under, over)):
         bsdf = nodes.new(kind)
         bsdf.inputs["Color"].default_value = (*color, 1.0)
         if roughness is not None:
             bsdf.inputs["Roughness"].default_value = roughness
-            bsdf.distribution = "GGX"
+            bsdf.distribution = "GGX"  # single scattering, as Troupe's GGX (not Cycles' multiscatter default)
         links.new(bsdf.outputs[0], mix.inputs[side])
     links.new(mix.outputs[0], output_node.inputs["Surface"])
     return material
@@ -136,13 +124,15 @@ def mixture_scene(fac=0.35, with_emission=True):
     _set_material(ball("PaintBall", (-1.4, 0.0, 0.6), (0.5, 0.5, 0.5)), mixed_paint(fac))
     _set_material(ball("GlowBall", (0.0, 0.6, 0.6), (0.5, 0.5, 0.5)), glowing_grey(with_emission))
     _set_material(ball("HalfBall", (1.4, 0.0, 0.6), (0.5, 0.5, 0.5)), half_white())
-    _set_material(ball("PlasticBall", (2.3, 2.2, 0.6), (0.5, 0.5, 0.5)), plastic())
-    _set_material(ball("CarBall", (-3.0, 3.6, 0.6), (0.5, 0.5, 0.5)), by_angle(
+    _set_material(ball("PlasticBall", (2.3, 2.2, 0.6), (0.5, 0.5, 0.5)), mixed(
+        "Plastic", ("ShaderNodeBsdfDiffuse", (0.05, 0.15, 0.7), None), ("ShaderNodeBsdfGlossy", (1.0, 1.0, 1.0), 0.3),
+        fac=0.4))
+    _set_material(ball("CarBall", (-3.0, 3.6, 0.6), (0.5, 0.5, 0.5)), mixed(
         "CarPaint", ("ShaderNodeBsdfDiffuse", (0.6, 0.02, 0.02), None),
-        ("ShaderNodeBsdfGlossy", (1.0, 1.0, 1.0), 0.15), "ShaderNodeFresnel", "Fac", IOR=1.45))
-    _set_material(ball("RimBall", (0.9, 3.2, 0.6), (0.5, 0.5, 0.5)), by_angle(
+        ("ShaderNodeBsdfGlossy", (1.0, 1.0, 1.0), 0.15), fac_from=("ShaderNodeFresnel", "Fac", {"IOR": 1.45})))
+    _set_material(ball("RimBall", (0.9, 3.2, 0.6), (0.5, 0.5, 0.5)), mixed(
         "Rim", ("ShaderNodeBsdfDiffuse", (0.05, 0.05, 0.2), None), ("ShaderNodeBsdfDiffuse", (0.9, 0.9, 0.9), None),
-        "ShaderNodeLayerWeight", "Facing", Blend=0.4))
+        fac_from=("ShaderNodeLayerWeight", "Facing", {"Blend": 0.4})))
     add_light("POINT", name="Bulb", energy=600.0, location=(-1.0, -2.0, 3.5), shadow_soft_size=0.4,
               use_soft_falloff=False)
     add_camera((0, -6, 2.6), (76, 0, 0), lens=30.0)

@@ -295,12 +295,12 @@ class RayEngine(HostedEngine):
         # actors' CPUs can spare, and a cluster whose every CPU renders must still find room for it.
         per_actor = min(1.0, cpus / count)
         try:
-            options = {"num_cpus": per_actor, "scheduling_strategy": "SPREAD", "max_restarts": 0}
+            options = {"scheduling_strategy": "SPREAD", "max_restarts": 0}
             if self.runtime_env:
                 options["runtime_env"] = self.runtime_env
             for name in names + owners:
-                self._hosts[name] = ActorHost.options(**{**options, "num_cpus": 0 if name in owners else per_actor}
-                                                      ).remote(name, self.tracer)
+                share = 0 if name in owners else per_actor
+                self._hosts[name] = ActorHost.options(num_cpus=share, **options).remote(name, self.tracer)
             self._where = self._wait_for_actors(names + owners)
             check_versions(host_versions(), _by_node(self._where), self.strict_versions)
             # Neighbours on the ring are, as far as possible, on the same host: most steals stay local.

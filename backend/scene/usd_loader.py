@@ -604,16 +604,17 @@ class _StageReader:
                              f"{shader.GetPath()} (a cycle?)")
         sides = (("shader1", 1.0, factor), ("shader2", 1.0, factor))
         if shader_id == MIX_SHADER:
-            angle = self._angle_fac(name, shader.GetInput("fac"))
-            if angle is not None and factor != _CONSTANT_FACTOR:
-                self.warn(f"{name}: {shader.GetPath()}'s Fac depends on the viewing angle inside another such "
-                          "mixture (not supported); 0.5 is used")
-                angle = (FAC_CONSTANT, 0.0)
-            if angle is not None and angle[0] != FAC_CONSTANT:
+            fac_input = shader.GetInput("fac")
+            angle = self._angle_fac(name, fac_input)
+            if angle is not None and factor == _CONSTANT_FACTOR:
                 sides = (("shader1", 1.0, (*angle, 1.0, -1.0)), ("shader2", 1.0, (*angle, 0.0, 1.0)))
             else:
-                fac = 0.5 if angle is not None else \
-                    (self._input_value(name, shader.GetInput("fac")) if shader.GetInput("fac") else None)
+                if angle is not None:
+                    self.warn(f"{name}: {shader.GetPath()}'s Fac depends on the viewing angle inside another such "
+                              "mixture (not supported); 0.5 is used")
+                    fac = 0.5
+                else:
+                    fac = self._input_value(name, fac_input) if fac_input else None
                 fac = min(max(float(0.5 if fac is None else fac), 0.0), 1.0)
                 sides = (("shader1", 1.0 - fac, factor), ("shader2", fac, factor))
         for input_name, share, side_factor in sides:
