@@ -25,6 +25,8 @@ from pathlib import Path
 import numba
 from numba.core import event, types
 from numba.core.caching import CacheImpl, _CacheLocator, _SourceFileBackedLocatorMixin
+from numba.core.codegen import JITCodeLibrary
+from numba.core.compiler import Compiler
 from numba.core.registry import CPUDispatcher
 
 RENDER_DIR = Path(__file__).resolve().parent
@@ -104,11 +106,53 @@ class LeafDispatcher(CPUDispatcher):
         return self._twin(*args, **kws)
 
 
+class _EnvlessCodegen:
+    """The codegen as a leaf's library shows it to numba: a leaf has no machine code, so no environment of its own
+    to point at (the kernels' own is what their code reads)."""
+
+    def __init__(self, codegen):
+        self._codegen = codegen
+
+    def set_env(self, env_name, env):
+        pass
+
+    def __getattr__(self, name):
+        return getattr(self._codegen, name)
+
+
+class LeafLibrary(JITCodeLibrary):
+    """A leaf's code, optimised as numba optimises every function's but never made machine code: it only runs
+    linked into the kernels that call it, whose modules are made machine code (and cached) whole. numba's own
+    library would emit each leaf's module, with everything linked into it, as machine code of its own, never run:
+    about 12 ms a leaf, 1.6 s of a cold compile. The kernel's module, and so its code, is the same either way."""
+
+    def get_pointer_to_function(self, name):
+        return 0
+
+    @property
+    def codegen(self):
+        return _EnvlessCodegen(self._codegen)
+
+    def _finalize_final_module(self):
+        self._finalize_dynamic_globals()
+        self._verify_declare_only_symbols()
+        self._finalized = True
+
+
+class LeafCompiler(Compiler):
+    """numba's pipeline, compiling into a LeafLibrary."""
+
+    def compile_extra(self, func):
+        if self.state.library is None:
+            self.state.library = LeafLibrary(self.state.targetctx.codegen(), func.__qualname__)
+        return super().compile_extra(func)
+
+
 def leaf(function=None, *, inline: bool = True):
     """A function of the tracer that kernels call (see LeafDispatcher). `inline=False` leaves it to LLVM whether
     to inline it: for the larger functions called from several places, whose copies would only grow the kernel."""
     def make(function):
-        return LeafDispatcher(py_func=function, locals={}, targetoptions={
+        return LeafDispatcher(py_func=function, locals={}, pipeline_class=LeafCompiler, targetoptions={
             "nogil": True, "error_model": "numpy", "no_cfunc_wrapper": True, "no_cpython_wrapper": True,
             "forceinline": inline})
 
