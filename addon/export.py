@@ -33,7 +33,8 @@ import bpy
 import numpy as np
 from pxr import Gf, Sdf, Tf, Usd, UsdGeom, UsdLux, UsdRender, UsdShade, Vt
 
-from .textures import TextureInput, from_socket, normal_map_input, texture_input, uv_primvar, write_textures
+from .textures import (TextureInput, attribute_input, color_primvar, from_socket, normal_map_input, texture_input,
+                       uv_primvar, write_textures)
 
 WORLD = Sdf.Path("/World")
 PROTOTYPES = Sdf.Path("/Prototypes")
@@ -135,6 +136,7 @@ class MeshPart:
     indices: np.ndarray  # (T * 3,) int32, counter-clockwise seen from the front
     normals: np.ndarray | None  # (T * 3, 3) float32 per face corner, None when every face is flat
     uvs: dict[str, np.ndarray] = field(default_factory=dict)  # st primvar name -> (T * 3, 2) float32 per corner
+    colors: dict[str, np.ndarray] = field(default_factory=dict)  # colour primvar name -> (T * 3, 3) float32 per corner
 
 
 @dataclass
@@ -246,10 +248,12 @@ def _ior_from_f0(f0: float) -> float:
 
 
 def _textured(node, name, warn, surface: Surface, usd_input: str, *names, scalar=False) -> bool:
-    """Record the Image Texture that feeds the node's input `names` as `usd_input`'s texture; False when none
-    does (the caller then reads the input's value)."""
+    """Record the Image Texture (or, for a colour, the colour attribute) that feeds the node's input `names` as
+    `usd_input`'s texture; False when none does (the caller then reads the input's value)."""
     socket = _input(node, *names)
     texture = None if socket is None else texture_input(socket, f"material '{name}'", warn, scalar=scalar)
+    if texture is None and socket is not None and socket.type == "RGBA" and usd_input == "diffuseColor":
+        texture = attribute_input(socket, f"material '{name}'", warn)
     if texture is not None:
         surface.textures[usd_input] = texture
     return texture is not None
@@ -469,6 +473,7 @@ def mesh_parts(mesh) -> list[MeshPart]:
     mesh.loop_triangles.foreach_get("use_smooth", smooth)
     corners = _corner_normals(mesh) if smooth.any() or mesh.has_custom_normals else None
     uv_layers = _corner_uvs(mesh)
+    color_layers = _corner_colors(mesh)
     # Blender clamps a material index past the last slot to the last slot.
     slots = np.clip(slots, 0, max(len(mesh.materials) - 1, 0))
     parts = []
@@ -477,7 +482,8 @@ def mesh_parts(mesh) -> list[MeshPart]:
         used, indices = np.unique(vertices[chosen], return_inverse=True)
         normals = corners[loops[chosen]] if corners is not None else None
         uvs = {name: layer[loops[chosen]] for name, layer in uv_layers.items()}
-        parts.append(MeshPart(int(slot), points[used], indices.astype(np.int32), normals, uvs))
+        colors = {name: layer[loops[chosen]] for name, layer in color_layers.items()}
+        parts.append(MeshPart(int(slot), points[used], indices.astype(np.int32), normals, uvs, colors))
     return parts
 
 
@@ -492,6 +498,29 @@ def _corner_uvs(mesh) -> dict[str, np.ndarray]:
         layers[uv_primvar(layer.name)] = uvs
         if layer.active_render:
             layers[uv_primvar("")] = uvs
+    return layers
+
+
+def _corner_colors(mesh) -> dict[str, np.ndarray]:
+    """Every colour attribute per loop (scene linear, as Cycles reads it), by colour primvar name: the render colour
+    attribute is also `displayColor`."""
+    attributes = getattr(mesh, "color_attributes", None)
+    if attributes is None or len(attributes) == 0:
+        return {}
+    loop_vertices = np.empty(len(mesh.loops), np.int32)
+    mesh.loops.foreach_get("vertex_index", loop_vertices)
+    render = getattr(attributes, "render_color_index", 0)  # a Blender without it renders with the first
+    layers = {}
+    for index, attribute in enumerate(attributes):
+        if attribute.domain not in ("CORNER", "POINT"):
+            continue
+        values = np.empty(len(attribute.data) * 4, np.float32)
+        attribute.data.foreach_get("color", values)
+        values = values.reshape(-1, 4)[:, :3]
+        per_loop = values if attribute.domain == "CORNER" else values[loop_vertices]
+        layers[color_primvar(attribute.name)] = per_loop
+        if index == render:
+            layers[color_primvar("")] = per_loop
     return layers
 
 
@@ -861,6 +890,9 @@ def write_mesh(stage, path: Sdf.Path, part: MeshPart) -> None:
     for name, uvs in part.uvs.items():
         primvars.CreatePrimvar(name, Sdf.ValueTypeNames.TexCoord2fArray, UsdGeom.Tokens.faceVarying).Set(
             Vt.Vec2fArray.FromNumpy(np.ascontiguousarray(uvs)))
+    for name, colors in part.colors.items():
+        primvars.CreatePrimvar(name, Sdf.ValueTypeNames.Color3fArray, UsdGeom.Tokens.faceVarying).Set(
+            Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(colors)))
 
 
 def write_visibility(prim: Usd.Prim, hidden) -> None:

@@ -8,7 +8,10 @@ What a material input can read, as Cycles evaluates it:
   location: a UsdTransform2d);
 - Repeat, Extend, Clip and Mirror extension (UsdUVTexture's repeat, clamp, black and mirror), its image's colour
   space (sRGB, or a linear / Non-Color one read raw);
-- a Normal Map node in tangent space at strength 1 (rgb · 2 − 1, UsdPreviewSurface's normal).
+- a Normal Map node in tangent space at strength 1 (rgb · 2 − 1, UsdPreviewSurface's normal);
+- a colour input (Base Color) from a Color Attribute node or an Attribute node's Color of a geometry attribute:
+  a UsdPrimvarReader_float3 of the mesh's colour primvar (`displayColor` for the render colour attribute, which a
+  Color Attribute node naming none reads; every colour attribute is exported under its own name too, per corner).
 Anything else between the texture and the input is warned about by name, and the input keeps its own value. A
 packed image is written, byte for byte, to a file with the image's name in a folder named by its content in the
 temporary folder, since USD names textures by file.
@@ -42,6 +45,40 @@ class TextureInput:
     wrap: str = "repeat"
     uv: str = DEFAULT_UV  # the st primvar it reads
     mapping: tuple | None = None  # a UsdTransform2d's (scale (2), rotation in degrees, translation (2))
+
+
+@dataclass
+class AttributeInput:
+    """A mesh's colour primvar that feeds a UsdPreviewSurface colour input (a UsdPrimvarReader_float3)."""
+
+    primvar: str
+
+
+RENDER_COLOR = "displayColor"  # the primvar of the render colour attribute (USD's name for a mesh's own colour)
+
+
+def color_primvar(attribute_name: str) -> str:
+    return RENDER_COLOR if not attribute_name else Tf.MakeValidIdentifier(attribute_name)
+
+
+def attribute_input(socket, where: str, warn) -> AttributeInput | None:
+    """The colour attribute feeding a colour `socket` through a Color Attribute or Attribute node, or None when
+    neither does; an output or attribute that cannot be carried over is warned about (and gives None)."""
+    source = from_socket(socket)
+    if source is None or source.node.bl_idname not in ("ShaderNodeVertexColor", "ShaderNodeAttribute"):
+        return None
+    node = source.node
+    what = f"{where}: '{node.name}' ({node.bl_idname})"
+    if source.name != "Color":
+        warn(f"{what}: its {source.name} output is not supported; the input keeps its own value")
+        return None
+    if node.bl_idname == "ShaderNodeVertexColor":
+        return AttributeInput(color_primvar(node.layer_name))
+    if node.attribute_type != "GEOMETRY" or not node.attribute_name:
+        warn(f"{what}: a {node.attribute_type.lower()} attribute '{node.attribute_name}' is not supported; the input "
+             "keeps its own value")
+        return None
+    return AttributeInput(color_primvar(node.attribute_name))
 
 
 def from_socket(socket):
@@ -177,10 +214,20 @@ def _mapping(node, what: str, warn) -> tuple | None:
     return (scale[0], scale[1]), math.degrees(rotation[2]), (location[0], location[1])
 
 
-def write_textures(stage, material_path: Sdf.Path, shader: UsdShade.Shader, textures: dict[str, TextureInput]):
-    """UsdUVTexture networks under the material, each connected to its input of the UsdPreviewSurface."""
+def write_textures(stage, material_path: Sdf.Path, shader: UsdShade.Shader,
+                   textures: dict[str, TextureInput | AttributeInput]):
+    """UsdUVTexture networks (and UsdPrimvarReader_float3s of colour attributes) under the material, each connected
+    to its input of the UsdPreviewSurface."""
     readers: dict[str, UsdShade.Shader] = {}
     for input_name, texture in sorted(textures.items()):
+        if isinstance(texture, AttributeInput):
+            reader = UsdShade.Shader.Define(stage, material_path.AppendChild(f"Attribute_{input_name}"))
+            reader.CreateIdAttr("UsdPrimvarReader_float3")
+            reader.CreateInput("varname", Sdf.ValueTypeNames.String).Set(texture.primvar)
+            reader.CreateOutput("result", Sdf.ValueTypeNames.Float3)
+            surface_input = shader.GetInput(input_name) or shader.CreateInput(input_name, Sdf.ValueTypeNames.Color3f)
+            surface_input.ConnectToSource(reader.ConnectableAPI(), "result")
+            continue
         if texture.uv not in readers:
             reader = UsdShade.Shader.Define(stage, material_path.AppendChild(f"Reader_{texture.uv}"))
             reader.CreateIdAttr("UsdPrimvarReader_float2")

@@ -24,7 +24,7 @@ FILES = ("test_blender_export.py", "test_blender_render.py", "test_blender_passe
          "test_blender_textures.py", "test_blender_viewport.py", "test_blender_thin_wall.py", "test_blender_region.py",
          "test_blender_sampling.py", "test_blender_denoise.py", "test_blender_light_paths.py",
          "test_blender_preview.py", "test_blender_environment.py", "test_blender_visibility.py",
-         "test_blender_mix_shader.py")
+         "test_blender_mix_shader.py", "test_blender_color_attributes.py")
 
 
 @pytest.fixture(scope="module")

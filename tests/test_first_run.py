@@ -22,6 +22,7 @@ from pxr import Gf, Sdf, UsdGeom, UsdLux, UsdShade
 
 from test_environment_render import dome, uv_sphere, write_image as write_float_image
 from test_images import write_image
+from test_primvar_readers import coloured_quad, reading_material
 from test_textures_render import add_plane, bind, blocks, textured
 from test_usd_loader import new_stage, preview_material
 from troupe.backend.scene.usd_loader import MIX_SHADER
@@ -33,7 +34,7 @@ def every_feature_stage(tmp_path: Path) -> Path:
     """One stage with every kind of thing the kernel reads: image textures on each input (base colour, roughness,
     metallic, normal, emission, a cut-out's opacity), smooth and rough glass, a thin sheet, an emissive mesh, every
     UsdLux light, a lat-long environment map, ray visibility of objects and lights, a mixture of surfaces (a Mix
-    Shader) and a thin-lens camera."""
+    Shader), a colour read from the mesh's primvar (a UsdPrimvarReader_float3) and a thin-lens camera."""
     stage = new_stage(tmp_path, "features.usda")
     camera = UsdGeom.Camera(stage.GetPrimAtPath("/W/Cam"))
     camera.AddTranslateOp().Set(Gf.Vec3d(0, 0, 5))
@@ -81,6 +82,8 @@ def every_feature_stage(tmp_path: Path) -> Path:
         mix.CreateInput(side, Sdf.ValueTypeNames.Token).ConnectToSource(source.ConnectableAPI(), "surface")
     paint.CreateSurfaceOutput().ConnectToSource(mix.CreateOutput("surface", Sdf.ValueTypeNames.Token))
     bind(stage, "/W/MixedBall", paint)
+    coloured_quad(stage, "/W/Painted")
+    bind(stage, "/W/Painted", reading_material(stage, "/W/Looks/Painted"))
     lamp = uv_sphere(stage, "/W/Lamp", radius=0.2, rings=6, segments=12)
     lamp.AddTranslateOp().Set(Gf.Vec3d(0, 0.8, 1.5))
     bind(stage, "/W/Lamp", preview_material(stage, "/W/Looks/Lamp", emissiveColor=(4.0, 4.0, 4.0)))

@@ -150,7 +150,7 @@ def is_int(value: object) -> bool:
 # The groups a scene's arrays travel in, so that a frame re-sends only the groups that changed: in an animation the
 # camera, lights or materials move far more often than the geometry, whose BVH is the costly part to rebuild.
 # The images are a group of their own: a material edit re-sends only the small material tables.
-GEOMETRY_ARRAYS = ("triangles", "normals", "material_ids", "double_sided", "texcoords")
+GEOMETRY_ARRAYS = ("triangles", "normals", "material_ids", "double_sided", "texcoords", "corner_values")
 
 
 def array_group(name: str) -> str:

@@ -92,8 +92,7 @@ def cut_away1(material_ids, textures, prim, bu, bv):
     threshold = textures.cutout[m]
     if threshold <= 0.0 or not textures.masks[m] & (1 << shading.OPACITY):
         return False  # a cut-out of constant opacity is either whole or, masked everywhere, not in the scene
-    s, t = shading.hit_st1(textures.texcoords, prim, bu, bv)
-    return shading.opacity1(textures, m, s, t, 0.0) < threshold
+    return shading.opacity1(textures, m, prim, bu, bv, 0.0) < threshold
 
 
 @leaf(inline=False)  # off the path of renders without clamps: four inlined copies would grow the loop
@@ -224,7 +223,7 @@ def trace_unit(scene, scratch, corners, face_normals, vertex_normals, smooth, ma
     # A texture footprint is a quarter of the angle a pixel subtends: the pixel's samples already average over the
     # pixel, so a filter as wide again would blur twice (pbrt-v4 narrows its ray differentials so, at 16 spp).
     spread = 0.25 * 2.0 * camera[TAN_Y] / camera[HEIGHT]
-    texcoords, frames, masks = textures.texcoords, textures.frames, textures.masks
+    frames, masks = textures.frames, textures.masks
     rays = 0
     shadow_rays = 0
     nonfinite = 0
@@ -301,9 +300,8 @@ def trace_unit(scene, scratch, corners, face_normals, vertex_normals, smooth, ma
                     elif mesh_slot_of[prim] >= 0 and not spent:
                         er, eg, eb = emissive_mesh.emitted1(mesh_table, mesh_slot_of, prim, dx, dy, dz)
                         if masks[material_ids[prim]] & (1 << shading.EMISSION) and max(er, max(eg, eb)) > 0.0:
-                            s_, t_ = shading.hit_st1(texcoords, prim, bu, bv)
                             footprint = spread * (travelled + t) * frames[prim, shading.ST_PER_WORLD]
-                            er, eg, eb = shading.emission1(textures, material_ids[prim], s_, t_, footprint)
+                            er, eg, eb = shading.emission1(textures, material_ids[prim], prim, bu, bv, footprint)
                         w = emission_weight(strategy, bsdf_pdf, mesh_pmf * emissive_mesh.pdf_hit1(
                             mesh_table, mesh_slot_of, prim, dx, dy, dz, carried + t))
                         cr, cg, cb = br * er * w, bg * eg * w, bb * eb * w
@@ -387,8 +385,7 @@ def trace_unit(scene, scratch, corners, face_normals, vertex_normals, smooth, ma
                             u_select, v1, v2)
                         if lit >= 0 and masks[material_ids[lit]] & (1 << shading.EMISSION) and \
                                 max(rr, max(rg, rb)) > 0.0:
-                            s_, t_ = shading.hit_st1(texcoords, lit, b1, b2)
-                            rr, rg, rb = shading.emission1(textures, material_ids[lit], s_, t_, 0.0)
+                            rr, rg, rb = shading.emission1(textures, material_ids[lit], lit, b1, b2, 0.0)
                         side = wx * gx + wy * gy + wz * gz  # a glass also lets light through from behind
                         if light_pdf > 0.0 and (side > 0.0 or (glass and side < 0.0)) and \
                                 max(rr, max(rg, rb)) > 0.0:

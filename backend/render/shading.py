@@ -22,8 +22,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ..scene.texture_bindings import (BASE_COLOR, BINDING, CHANNELS, EMISSION, IMAGE, METALLIC, NORMAL, OPACITY,
-                                      OUTPUT, ROUGHNESS, SCALE, BIAS, ST, WRAP_S, WRAP_T)
+from ..scene.texture_bindings import (BASE_COLOR, BINDING, CHANNELS, EMISSION, IMAGE, METALLIC, NO_IMAGE, NORMAL,
+                                      OPACITY, OUTPUT, PRIMVAR, ROUGHNESS, SCALE, BIAS, ST, WRAP_S, WRAP_T)
 from . import texture
 from .bsdfs import surface
 from .jit import leaf
@@ -32,13 +32,17 @@ from .jit import leaf
 # scale from world lengths to st lengths on it.
 TANGENT, HANDEDNESS, ST_PER_WORLD = 0, 3, 4
 FRAME = 5
+# Columns of `KernelTextures.corners`: a corner's st, then, in a scene whose materials read a primvar, its value
+# (r, g, b; a float primvar in all three). One array rather than two: the kernel passes KernelTextures whole to the
+# functions it calls, and one more array there slowed a textured scene (McUsd) by several per cent.
+CORNER_ST, CORNER_VALUE = 0, 2
 
 
 class KernelTextures(NamedTuple):
     """What the kernel reads of a scene's textures, as one argument; empty arrays (of the same types) when the
     scene has none, so that every scene calls the same compiled kernel."""
 
-    texcoords: np.ndarray  # (T, 3, 2) float64, or (0, 3, 2)
+    corners: np.ndarray  # (T, 3, 2 or 5) float64 per triangle corner, or (0, 3, 2): see CORNER_ST
     frames: np.ndarray  # (T, FRAME) float64, or (0, FRAME)
     masks: np.ndarray  # (M,) int64
     cutout: np.ndarray  # (M,) float64: opacityThreshold, 0 where a material is no cut-out
@@ -55,7 +59,7 @@ def kernel_textures(scene, triangles: np.ndarray, material_count: int) -> Kernel
     threshold = getattr(scene, "opacity_threshold", None)
     cutout = np.zeros(material_count) if threshold is None else np.asarray(threshold, np.float64).copy()
     return KernelTextures(
-        texcoords=np.ascontiguousarray(np.zeros((0, 3, 2)) if texcoords is None else texcoords, np.float64),
+        corners=kernel_corners(texcoords, getattr(scene, "corner_values", None)),
         frames=texture_frames(triangles, texcoords),
         masks=texture_masks(bindings, material_count),
         cutout=cutout,
@@ -66,12 +70,22 @@ def kernel_textures(scene, triangles: np.ndarray, material_count: int) -> Kernel
         row=np.zeros((1, surface.ROW)))
 
 
+def kernel_corners(texcoords: np.ndarray | None, corner_values: np.ndarray | None) -> np.ndarray:
+    """`KernelTextures.corners`: each triangle corner's st, and the primvar's value where a UsdPrimvarReader reads
+    one (a scene without pays no memory for it)."""
+    if texcoords is None:
+        texcoords = np.zeros((0 if corner_values is None else len(corner_values), 3, 2))
+    if corner_values is None:
+        return np.ascontiguousarray(texcoords, np.float64)
+    return np.ascontiguousarray(np.concatenate([texcoords, corner_values], axis=2), np.float64)
+
+
 def texture_masks(material_textures: np.ndarray | None, count: int) -> np.ndarray:
     """(M,) int64: bit c set where input c of the material is textured."""
     masks = np.zeros(count, np.int64)
     if material_textures is not None:
         for channel in range(CHANNELS):
-            masks |= (material_textures[:, channel, IMAGE] >= 0).astype(np.int64) << channel
+            masks |= (material_textures[:, channel, IMAGE] != NO_IMAGE).astype(np.int64) << channel
     return masks
 
 
@@ -101,10 +115,20 @@ def texture_frames(triangles: np.ndarray, texcoords: np.ndarray | None) -> np.nd
 
 
 @leaf
-def hit_st1(texcoords, prim, bu, bv):
+def hit_st1(corners, prim, bu, bv):
     b0 = 1.0 - bu - bv
-    return (b0 * texcoords[prim, 0, 0] + bu * texcoords[prim, 1, 0] + bv * texcoords[prim, 2, 0],
-            b0 * texcoords[prim, 0, 1] + bu * texcoords[prim, 1, 1] + bv * texcoords[prim, 2, 1])
+    return (b0 * corners[prim, 0, CORNER_ST] + bu * corners[prim, 1, CORNER_ST] + bv * corners[prim, 2, CORNER_ST],
+            b0 * corners[prim, 0, CORNER_ST + 1] + bu * corners[prim, 1, CORNER_ST + 1] +
+            bv * corners[prim, 2, CORNER_ST + 1])
+
+
+@leaf(inline=False)  # off the path of image textures, which need not carry its code at every lookup site
+def corner_value1(corners, prim, bu, bv):
+    b0 = 1.0 - bu - bv
+    k = CORNER_VALUE
+    return (b0 * corners[prim, 0, k] + bu * corners[prim, 1, k] + bv * corners[prim, 2, k],
+            b0 * corners[prim, 0, k + 1] + bu * corners[prim, 1, k + 1] + bv * corners[prim, 2, k + 1],
+            b0 * corners[prim, 0, k + 2] + bu * corners[prim, 1, k + 2] + bv * corners[prim, 2, k + 2])
 
 
 @leaf
@@ -135,8 +159,17 @@ def value1(textures, m, channel, s, t, footprint):
 
 
 @leaf
-def textured_row1(materials, m, textures, s, t, footprint):
-    """Fill textures.row[0] with material m as its textures make it at (s, t): its base colour, roughness and
+def read1(textures, m, channel, prim, bu, bv, s, t, footprint):
+    """Input `channel` of material m at the hit (triangle prim at barycentrics bu, bv, the mesh's st there (s, t)):
+    its texture's value (value1), or the mesh's primvar's where a UsdPrimvarReader feeds it."""
+    if textures.bindings[m, channel, IMAGE] == PRIMVAR:
+        return corner_value1(textures.corners, prim, bu, bv)
+    return value1(textures, m, channel, s, t, footprint)
+
+
+@leaf
+def textured_row1(materials, m, textures, prim, bu, bv, s, t, footprint):
+    """Fill textures.row[0] with material m as its textures make it at the hit: its base colour, roughness and
     metallic, and, for a glass (no cut-out threshold), its transmission from opacity. The caller then shades with
     (textures.row, 0)."""
     mask = textures.masks[m]
@@ -146,7 +179,7 @@ def textured_row1(materials, m, textures, s, t, footprint):
     for channel in range(OPACITY + 1):  # one lookup site, not one per input: a smaller, faster kernel
         if channel == EMISSION or not mask & (1 << channel):
             continue
-        r, g, b = value1(textures, m, channel, s, t, footprint)
+        r, g, b = read1(textures, m, channel, prim, bu, bv, s, t, footprint)
         r, g, b = min(max(r, 0.0), 1.0), min(max(g, 0.0), 1.0), min(max(b, 0.0), 1.0)
         if channel == BASE_COLOR:
             row[0, surface.BASE], row[0, surface.BASE + 1], row[0, surface.BASE + 2] = r, g, b
@@ -160,19 +193,21 @@ def textured_row1(materials, m, textures, s, t, footprint):
 
 
 @leaf(inline=False)
-def emission1(textures, m, s, t, footprint):
+def emission1(textures, m, prim, bu, bv, footprint):
+    s, t = hit_st1(textures.corners, prim, bu, bv)
     r, g, b = value1(textures, m, EMISSION, s, t, footprint)
     return max(r, 0.0), max(g, 0.0), max(b, 0.0)
 
 
 @leaf(inline=False)
-def opacity1(textures, m, s, t, footprint):
-    return value1(textures, m, OPACITY, s, t, footprint)[0]
+def opacity1(textures, m, prim, bu, bv, footprint):
+    s, t = hit_st1(textures.corners, prim, bu, bv)
+    return read1(textures, m, OPACITY, prim, bu, bv, s, t, footprint)[0]
 
 
 @leaf
-def normal_mapped1(textures, m, prim, s, t, footprint, nx, ny, nz):
-    """The shading normal (nx, ny, nz) bent by the material's tangent-space normal map at (s, t)."""
+def normal_mapped1(textures, m, prim, bu, bv, s, t, footprint, nx, ny, nz):
+    """The shading normal (nx, ny, nz) bent by the material's tangent-space normal map at the hit."""
     frames = textures.frames
     mx, my, mz = value1(textures, m, NORMAL, s, t, footprint)
     tx, ty, tz = frames[prim, TANGENT], frames[prim, TANGENT + 1], frames[prim, TANGENT + 2]
@@ -197,8 +232,8 @@ def normal_mapped1(textures, m, prim, s, t, footprint, nx, ny, nz):
 def shade_textured1(materials, m, textures, prim, bu, bv, footprint, nx, ny, nz):
     """Material m as its textures make it at the hit (in textures.row[0]) and the shading normal (nx, ny, nz) bent
     by its normal map, if it has one. Not inlined: scenes without textures keep a small kernel loop."""
-    s, t = hit_st1(textures.texcoords, prim, bu, bv)
-    textured_row1(materials, m, textures, s, t, footprint)
+    s, t = hit_st1(textures.corners, prim, bu, bv)
+    textured_row1(materials, m, textures, prim, bu, bv, s, t, footprint)
     if textures.masks[m] & (1 << NORMAL):
-        return normal_mapped1(textures, m, prim, s, t, footprint, nx, ny, nz)
+        return normal_mapped1(textures, m, prim, bu, bv, s, t, footprint, nx, ny, nz)
     return nx, ny, nz

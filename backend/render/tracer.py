@@ -115,7 +115,7 @@ class PathTracer:
         writable array here, a read-only one there) would compile the kernel again inside a rendering actor."""
         g, lights, mesh, t = self.geometry, self.lights, self.lights.mesh, self.textures
         textures = shading.KernelTextures(
-            texcoords=frozen(t.texcoords, np.float64), frames=frozen(t.frames, np.float64),
+            corners=frozen(t.corners, np.float64), frames=frozen(t.frames, np.float64),
             masks=frozen(t.masks, np.int64), cutout=frozen(t.cutout, np.float64),
             bindings=frozen(t.bindings, np.float64), texels=frozen(t.texels, np.float32),
             table=frozen(t.table, np.int64), row=t.row)  # the row is the kernel's scratch: writable

@@ -90,8 +90,11 @@ class SceneData:
     # the geometry's group. The images are packed once each as `scene/images.py` lays them out (`texture_texels`,
     # `texture_table`), and `material_textures` (M, CHANNELS, BINDING) float64 says, per material and input, which
     # image feeds it and how (`texture_bindings.py` names the inputs and columns). `opacity_threshold` (M,) float32 is
-    # UsdPreviewSurface's: above 0, opacity is a cut-out mask.
+    # UsdPreviewSurface's: above 0, opacity is a cut-out mask. `corner_values` (T, 3, 3) float32 are each
+    # triangle's corners' values of the primvar that its materials' UsdPrimvarReaders read (a float one in all
+    # three; None: no material reads one), the inputs bound to image PRIMVAR read them.
     texcoords: np.ndarray | None = None
+    corner_values: np.ndarray | None = None
     texture_texels: np.ndarray | None = None
     texture_table: np.ndarray | None = None
     material_textures: np.ndarray | None = None

@@ -1,10 +1,11 @@
 """How SceneData says which image feeds which material input: the layout of `material_textures`.
 
 A material input fed by a texture has one binding row (the columns below): the image (its index in the packed
-images of `images.py`), which of UsdUVTexture's outputs feeds the input (rgb, r, g, b or a), its scale and bias
+images of `images.py`; PRIMVAR for a UsdPrimvarReader's, which reads the mesh's `corner_values` instead), which of UsdUVTexture's outputs feeds the input (rgb, r, g, b or a), its scale and bias
 (applied after the lookup, as the UsdPreviewSurface specification says), its wrap modes, and the affine map from
 the mesh's st to the texture's (a UsdTransform2d between the primvar reader and the texture; the identity without
-one). `material_textures` is (M, CHANNELS, BINDING) float64, with image −1 where an input has no texture.
+one). `material_textures` is (M, CHANNELS, BINDING) float64, with image NO_IMAGE (−1) where an input has no
+texture.
 """
 from __future__ import annotations
 
@@ -19,6 +20,7 @@ OUTPUTS = {"rgb": 0, "r": 1, "g": 2, "b": 3, "a": 4}
 # Columns of a binding row.
 IMAGE, OUTPUT, SCALE, BIAS, WRAP_S, WRAP_T, ST = 0, 1, 2, 6, 10, 11, 12
 BINDING = 18
+NO_IMAGE, PRIMVAR = -1, -2
 
 # UsdUVTexture's wrapS / wrapT, in the order the specification lists them.
 WRAP_BLACK, WRAP_CLAMP, WRAP_REPEAT, WRAP_MIRROR = range(4)
@@ -41,5 +43,5 @@ def binding_row(image: int, output: str, scale, bias, wrap_s: int, wrap_t: int, 
 def unbound(material_count: int) -> np.ndarray:
     """`material_textures` of materials that have no texture yet."""
     bindings = np.zeros((material_count, CHANNELS, BINDING))
-    bindings[:, :, IMAGE] = -1.0
+    bindings[:, :, IMAGE] = NO_IMAGE
     return bindings

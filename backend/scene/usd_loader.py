@@ -12,8 +12,9 @@ one is):
   the flat face normal is used.
 * Materials: UsdPreviewSurface only. `specular_f0` is `specularColor` in the specular workflow (where `metallic` is
   ignored and stored as 0), else the dielectric ((ior-1)/(ior+1))^2. Opacity below 1 is glass (`transmission`),
-  a thin sheet where the namespaced `troupe:thinWalled` is true (`thin_walled`); UsdUVTexture networks are read by
-  `usd_textures.py`. A mesh with no bound material gets a UsdPreviewSurface with its fallbacks (roughness 0.5,
+  a thin sheet where the namespaced `troupe:thinWalled` is true (`thin_walled`); UsdUVTexture networks, and
+  UsdPrimvarReader_float / _float3 nodes on the base colour, roughness, metallic or opacity (a displayColor network:
+  the primvar per triangle corner, in `corner_values`), are read by `usd_textures.py`. A mesh with no bound material gets a UsdPreviewSurface with its fallbacks (roughness 0.5,
   ior 1.5) and `primvars:displayColor` (constant, or the mean of a varying one, with a warning) or, without one,
   the UsdPreviewSurface fallback grey 0.18. Clearcoat, displacement, other shader networks and unknown inputs give
   one warning each, by material and input, and the input's own value is used. A material whose surface is another
@@ -161,6 +162,7 @@ class _MeshGeometry:
         # Each triangle's point indices and face-vertex (corner) indices, for the primvars read later.
         self.vertex_ids, self.corners = vertex_ids, corners
         self.texcoords: dict[str, np.ndarray | None] = {}  # primvar name -> (T, 3, 2) float64, as read
+        self.corner_values: dict[tuple, np.ndarray] = {}  # (primvar name, fallback) -> (T, 3, 3) float64
 
 
 class _StageReader:
@@ -177,6 +179,7 @@ class _StageReader:
         self.material_rows: dict[object, int | None] = {}  # None: a material that is not a UsdPreviewSurface
         self.tri_chunks, self.normal_chunks, self.material_chunks, self.sided_chunks = [], [], [], []
         self.st_chunks: list[np.ndarray | None] = []  # per mesh chunk: its triangles' st, None where none is read
+        self.value_chunks: list[np.ndarray | None] = []  # per mesh chunk: its corners' primvar values, or None
         self.visibility_chunks: list[np.ndarray] = []  # per mesh chunk: its triangles' SEEN_BY_* bits
         self.textures = StageTextures(self.warn, self.time, missing=self._missing_textures(missing_textures))
         self.cut_away: set[int] = set()  # material rows a cut-out masks away entirely
@@ -266,6 +269,7 @@ class _StageReader:
         face_material = self._face_materials(prim, geometry.face_count)
         tri_material = face_material[geometry.tri_face]
         st = self._texcoords(prim, geometry, tri_material)
+        values = self._corner_values(prim, geometry, tri_material)
 
         linear = world[:, :3, :3]
         mirrored = np.linalg.det(linear) < 0
@@ -300,11 +304,8 @@ class _StageReader:
         self.material_chunks.append(np.tile(tri_material, len(world))[keep])
         self.sided_chunks.append(np.full(len(tris32), geometry.double_sided))
         self.visibility_chunks.append(np.full(len(tris32), self._mesh_visibility(prim, label, tri_material), np.uint8))
-        if st is not None:
-            st = np.repeat(st[None], len(world), axis=0)
-            st[mirrored] = st[mirrored][:, :, ::-1]
-            st = st.reshape(-1, 3, 2)[keep]
-        self.st_chunks.append(st)
+        self.st_chunks.append(None if st is None else _per_placement(st, mirrored, keep))
+        self.value_chunks.append(None if values is None else _per_placement(values, mirrored, keep))
 
     def _mesh_visibility(self, prim: Usd.Prim, label: str, tri_material: np.ndarray) -> int:
         """A mesh's SEEN_BY_* bits; an emitting mesh keeps diffuse, glossy and transmission (see the module doc)."""
@@ -323,16 +324,49 @@ class _StageReader:
     def _texcoords(self, prim: Usd.Prim, geometry: _MeshGeometry, tri_material: np.ndarray) -> np.ndarray | None:
         """(T, 3, 2) st of the mesh's triangles from the primvar its textured materials read; None when no
         material of it is textured."""
-        names = {self.textures.varnames[m] for m in np.unique(tri_material) if m in self.textures.varnames}
-        if not names:
+        return self._read_once(prim, tri_material, self.textures.varnames, geometry.texcoords, str,
+                               lambda name: self._read_st(prim, geometry, name))
+
+    def _corner_values(self, prim: Usd.Prim, geometry: _MeshGeometry, tri_material: np.ndarray) -> np.ndarray | None:
+        """(T, 3, 3) values at the mesh's triangles' corners of the primvar its materials' UsdPrimvarReaders read
+        (the reader's fallback where the mesh has none); None when no material of it reads one."""
+        return self._read_once(prim, tri_material, self.textures.primvars, geometry.corner_values,
+                               lambda reader: reader[0],
+                               lambda reader: self._read_corner_values(prim, geometry, *reader))
+
+    def _read_once(self, prim: Usd.Prim, tri_material: np.ndarray, by_material: dict, cache: dict, name, read):
+        """What the mesh's materials read of it (`by_material`: material row → what it reads, `name` of which is
+        the primvar's), read once per mesh (`cache`); one of them, with a warning, when they read different
+        primvars; None when none of its materials reads any."""
+        wanted = {by_material[m] for m in np.unique(tri_material) if m in by_material}
+        if not wanted:
             return None
-        name = sorted(names)[0]
-        if len(names) > 1:
-            self.warn(f"{prim.GetPath()}: its materials read the primvars {', '.join(sorted(names))}; all read "
-                      f"{name!r}")
-        if name not in geometry.texcoords:
-            geometry.texcoords[name] = self._read_st(prim, geometry, name)
-        return geometry.texcoords[name]
+        chosen = sorted(wanted)[0]
+        if len(wanted) > 1:
+            self.warn(f"{prim.GetPath()}: its materials read the primvars {', '.join(sorted(map(name, wanted)))}; "
+                      f"all read {name(chosen)!r}")
+        if chosen not in cache:
+            cache[chosen] = read(chosen)
+        return cache[chosen]
+
+    def _read_corner_values(self, prim: Usd.Prim, geometry: _MeshGeometry, name: str, fallback: tuple):
+        primvar = UsdGeom.PrimvarsAPI(prim).GetPrimvar(name)
+        filled = np.broadcast_to(np.array(fallback, np.float64), (len(geometry.positions), 3, 3)).copy()
+        if not (primvar and primvar.HasValue()):
+            self.warn(f"{prim.GetPath()}: a UsdPrimvarReader reads its primvar {name!r}, which it does not have; "
+                      f"the reader's fallback {_vec(fallback)} is used")
+            return filled
+        values = np.asarray(primvar.ComputeFlattened(self.time) or [], dtype=np.float64)
+        values = values.reshape(len(values), -1) if values.size else values.reshape(0, 3)
+        if values.shape[1] == 1:
+            values = np.repeat(values, 3, axis=1)
+        ids = self._corner_lookup(primvar.GetInterpolation(), geometry)
+        if ids is None or values.shape[1] != 3 or len(values) <= ids.max(initial=-1):
+            self.warn(f"{prim.GetPath()}: primvar {name!r} ({len(values)} values of {values.shape[1]}, "
+                      f"{primvar.GetInterpolation()}) does not fit the mesh; the reader's fallback {_vec(fallback)} "
+                      "is used")
+            return filled
+        return np.nan_to_num(values[ids])
 
     def _read_st(self, prim: Usd.Prim, geometry: _MeshGeometry, name: str) -> np.ndarray:
         primvar = UsdGeom.PrimvarsAPI(prim).GetPrimvar(name)
@@ -1029,7 +1063,8 @@ class _StageReader:
         transmission[threshold > 0] = 0.0
         textures = self._texture_arrays(len(rows), len(triangles))
         glass_textured = textures["material_textures"] is not None and bool(
-            ((textures["material_textures"][:, layout.OPACITY, layout.IMAGE] >= 0) & (threshold == 0)).any())
+            ((textures["material_textures"][:, layout.OPACITY, layout.IMAGE] != layout.NO_IMAGE) &
+             (threshold == 0)).any())
         glass = bool(transmission.any()) or glass_textured
         glossy = np.array([bool(m["troupe:glossy"]) for m in rows], bool)
         return SceneData(
@@ -1066,21 +1101,35 @@ class _StageReader:
     def _texture_arrays(self, material_count: int, triangle_count: int) -> dict:
         """SceneData's texture fields: the st of every triangle (0 where a mesh reads none), the packed images,
         and each material's bindings (image −1 where an input has no texture); all None without textures."""
-        names = ("texcoords", "texture_texels", "texture_table", "material_textures")
+        names = ("texcoords", "corner_values", "texture_texels", "texture_table", "material_textures")
         if not self.textures:
             return dict.fromkeys(names)
         texcoords = np.concatenate([np.zeros((len(tris), 3, 2)) if st is None else st
                                     for tris, st in zip(self.tri_chunks, self.st_chunks)]) if self.tri_chunks \
             else np.zeros((triangle_count, 3, 2))
+        corner_values = None
+        if self.textures.primvars:
+            corner_values = np.concatenate([np.zeros((len(tris), 3, 3)) if values is None else values
+                                            for tris, values in zip(self.tri_chunks, self.value_chunks)]) \
+                if self.tri_chunks else np.zeros((triangle_count, 3, 3))
+            corner_values = corner_values.astype(np.float32)
         bindings = layout.unbound(material_count)
         for row, channels in self.textures.bindings.items():
             for channel, binding in channels.items():
                 bindings[row, channel] = binding
         texels, table = self.textures.images.pack()
-        return dict(zip(names, (texcoords.astype(np.float32), texels, table, bindings)))
+        return dict(zip(names, (texcoords.astype(np.float32), corner_values, texels, table, bindings)))
 
 
 # ---------------------------------------------------------------------------------------------------------------
+def _per_placement(corners: np.ndarray, mirrored: np.ndarray, keep: np.ndarray) -> np.ndarray:
+    """A mesh's per-corner values (T, 3, C) for each of its placements, in the corner order of its placed
+    triangles (a mirroring placement reverses them) and without the triangles dropped (`keep`)."""
+    placed = np.repeat(corners[None], len(mirrored), axis=0)
+    placed[mirrored] = placed[mirrored][:, :, ::-1]
+    return placed.reshape(-1, 3, corners.shape[-1])[keep]
+
+
 def _connected_shader(shader_input) -> UsdShade.Shader | None:
     """The shader whose output drives `shader_input` (a mixture's side), or None."""
     if not shader_input or not shader_input.HasConnectedSource():

@@ -7,6 +7,11 @@ A UsdPreviewSurface input connected (directly, or through the material's interfa
 `st` when nothing is connected), through a `UsdTransform2d` (scale, then rotation in degrees, then translation) if
 there is one. Images inside a .usdz package are read from the package.
 
+An input of the base colour, roughness, metallic or opacity connected to a `UsdPrimvarReader_float` or
+`UsdPrimvarReader_float3` (a displayColor network, or Blender's Color Attribute node) reads the mesh's primvar of
+that `varname` at the hit, interpolated from its triangle's corners (image PRIMVAR in the binding; the loader reads
+the values per corner into `corner_values`), or the reader's `fallback` on a mesh without it.
+
 An image that cannot be read (missing, or not decodable) is an error naming the file and the material, unless the
 stage's textures are read with `missing="magenta"` (the loader's `missing_textures`): then it is read as one
 magenta texel, linear (1, 0, 1) with alpha 1, with a warning naming the file and the material, as Cycles renders an
@@ -32,13 +37,17 @@ MISSING_MODES = ("error", "magenta")
 MISSING_RGBA = (1.0, 0.0, 1.0, 1.0)
 
 
+PRIMVAR_READERS = {"UsdPrimvarReader_float": 0.0, "UsdPrimvarReader_float3": (0.0, 0.0, 0.0)}  # id: fallback
+PRIMVAR_INPUTS = ("diffuseColor", "roughness", "metallic", "opacity")
+
+
 def texture_source(shader_input: UsdShade.Input):
-    """The UsdUVTexture shader and output name an input reads, or None when it reads none."""
+    """The UsdUVTexture or UsdPrimvarReader shader and output name an input reads, or None when it reads none."""
     for attr in shader_input.GetValueProducingAttributes():
         if UsdShade.Utils.GetType(attr.GetName()) != UsdShade.AttributeType.Output:
             continue
         shader = UsdShade.Shader(attr.GetPrim())
-        if shader and shader.GetShaderId() == "UsdUVTexture":
+        if shader and (shader.GetShaderId() == "UsdUVTexture" or shader.GetShaderId() in PRIMVAR_READERS):
             return shader, UsdShade.Utils.GetBaseNameAndType(attr.GetName())[0]
     return None
 
@@ -65,6 +74,7 @@ class StageTextures:
         self._images = None
         self.bindings: dict[int, dict[int, np.ndarray]] = {}  # material row -> channel -> binding row
         self.varnames: dict[int, str] = {}  # material row -> the st primvar its textures read
+        self.primvars: dict[int, tuple] = {}  # material row -> (primvar name, fallback rgb) its readers read
 
     def __bool__(self) -> bool:
         return bool(self.bindings)
@@ -80,7 +90,11 @@ class StageTextures:
 
     def bind(self, row: int, material_name: str, input_name: str, shader: UsdShade.Shader, output: str):
         """Record that `input_name` of material `row` reads `output` of `shader`; returns the texture's mean value
-        (as the input sees it, a tuple of 3) or None when the binding is warned about and skipped."""
+        (as the input sees it, a tuple of 3) or None when the binding is warned about and skipped, or reads a
+        primvar."""
+        if shader.GetShaderId() in PRIMVAR_READERS:
+            self._bind_primvar(row, material_name, input_name, shader, output)
+            return None
         if output not in layout.OUTPUTS:
             self.warn(f"{material_name}: {input_name} reads output {output!r} of {shader.GetPath()}, which "
                       "UsdUVTexture does not have; its own value is used")
@@ -109,6 +123,25 @@ class StageTextures:
         mean = self.images.pyramid(image)[-1].reshape(4) * scale + bias
         index = layout.OUTPUTS[output]
         return tuple(float(c) for c in mean[:3]) if index == 0 else (float(mean[index - 1]),) * 3
+
+    def _bind_primvar(self, row: int, material_name: str, input_name: str, reader: UsdShade.Shader, output: str):
+        if input_name not in PRIMVAR_INPUTS or output != "result":
+            self.warn(f"{material_name}: {input_name} reads {output!r} of {reader.GetPath()} "
+                      f"({reader.GetShaderId()}), which is not supported there; its own value is used")
+            return
+        varname = str(_value(reader, "varname", "", self.time))
+        if not varname:
+            self.warn(f"{material_name}: {reader.GetPath()} has no varname; {input_name} keeps its own value")
+            return
+        fallback = _value(reader, "fallback", PRIMVAR_READERS[reader.GetShaderId()], self.time)
+        fallback = tuple(float(c) for c in np.broadcast_to(np.asarray(fallback, np.float64), 3))
+        previous = self.primvars.setdefault(row, (varname, fallback))
+        if previous != (varname, fallback):
+            self.warn(f"{material_name}: its inputs read the primvars {previous[0]!r} and {varname!r} (or with other "
+                      f"fallbacks); all of them read {previous[0]!r}")
+        binding = layout.binding_row(layout.PRIMVAR, "rgb", (1.0, 1.0, 1.0, 1.0), (0.0, 0.0, 0.0, 0.0),
+                                     layout.WRAP_REPEAT, layout.WRAP_REPEAT)
+        self.bindings.setdefault(row, {})[layout.INPUT_NAMES.index(input_name)] = binding
 
     def _image(self, material_name: str, shader: UsdShade.Shader) -> int | None:
         asset = _value(shader, "file", None, self.time)
