@@ -36,6 +36,7 @@ FRAME = 5
 # (r, g, b; a float primvar in all three). One array rather than two: the kernel passes KernelTextures whole to the
 # functions it calls, and one more array there slowed a textured scene (McUsd) by several per cent.
 CORNER_ST, CORNER_VALUE = 0, 2
+PRIMVAR_BITS = CHANNELS  # see texture_masks
 
 
 class KernelTextures(NamedTuple):
@@ -81,11 +82,14 @@ def kernel_corners(texcoords: np.ndarray | None, corner_values: np.ndarray | Non
 
 
 def texture_masks(material_textures: np.ndarray | None, count: int) -> np.ndarray:
-    """(M,) int64: bit c set where input c of the material is textured."""
+    """(M,) int64: bit c set where input c of the material is textured (by an image or a primvar), and bit
+    PRIMVAR_BITS + c where by a primvar."""
     masks = np.zeros(count, np.int64)
     if material_textures is not None:
         for channel in range(CHANNELS):
-            masks |= (material_textures[:, channel, IMAGE] != NO_IMAGE).astype(np.int64) << channel
+            image = material_textures[:, channel, IMAGE]
+            masks |= (image != NO_IMAGE).astype(np.int64) << channel
+            masks |= (image == PRIMVAR).astype(np.int64) << (PRIMVAR_BITS + channel)
     return masks
 
 
@@ -122,7 +126,7 @@ def hit_st1(corners, prim, bu, bv):
             bv * corners[prim, 2, CORNER_ST + 1])
 
 
-@leaf(inline=False)  # off the path of image textures, which need not carry its code at every lookup site
+@leaf
 def corner_value1(corners, prim, bu, bv):
     b0 = 1.0 - bu - bv
     k = CORNER_VALUE
@@ -159,36 +163,45 @@ def value1(textures, m, channel, s, t, footprint):
 
 
 @leaf
-def read1(textures, m, channel, prim, bu, bv, s, t, footprint):
-    """Input `channel` of material m at the hit (triangle prim at barycentrics bu, bv, the mesh's st there (s, t)):
-    its texture's value (value1), or the mesh's primvar's where a UsdPrimvarReader feeds it."""
-    if textures.bindings[m, channel, IMAGE] == PRIMVAR:
-        return corner_value1(textures.corners, prim, bu, bv)
-    return value1(textures, m, channel, s, t, footprint)
+def set_input1(textures, m, channel, r, g, b):
+    """textures.row[0]'s input `channel` (base colour, roughness, metallic or opacity) as (r, g, b) read there."""
+    row = textures.row
+    r, g, b = min(max(r, 0.0), 1.0), min(max(g, 0.0), 1.0), min(max(b, 0.0), 1.0)
+    if channel == BASE_COLOR:
+        row[0, surface.BASE], row[0, surface.BASE + 1], row[0, surface.BASE + 2] = r, g, b
+    elif channel == ROUGHNESS:
+        row[0, surface.ROUGHNESS] = r
+    elif channel == METALLIC:
+        row[0, surface.METALLIC] = r
+    elif textures.cutout[m] <= 0.0:
+        row[0, surface.GLASS] = 1.0 - r
+
+
+@leaf(inline=False)  # off the path of image textures: inside their loop, its branch slowed McUsd by 6 %
+def primvar_inputs1(textures, m, prim, bu, bv):
+    """The inputs of material m that read the mesh's primvar (PRIMVAR_BITS of its mask), set in textures.row[0]."""
+    r, g, b = corner_value1(textures.corners, prim, bu, bv)
+    for channel in range(OPACITY + 1):
+        if textures.masks[m] & (1 << (PRIMVAR_BITS + channel)):
+            set_input1(textures, m, channel, r, g, b)
 
 
 @leaf
 def textured_row1(materials, m, textures, prim, bu, bv, s, t, footprint):
-    """Fill textures.row[0] with material m as its textures make it at the hit: its base colour, roughness and
-    metallic, and, for a glass (no cut-out threshold), its transmission from opacity. The caller then shades with
-    (textures.row, 0)."""
+    """Fill textures.row[0] with material m as its textures and primvars make it at the hit: its base colour,
+    roughness and metallic, and, for a glass (no cut-out threshold), its transmission from opacity. The caller then
+    shades with (textures.row, 0)."""
     mask = textures.masks[m]
     row = textures.row
     for c in range(surface.ROW):
         row[0, c] = materials[m, c]
     for channel in range(OPACITY + 1):  # one lookup site, not one per input: a smaller, faster kernel
-        if channel == EMISSION or not mask & (1 << channel):
+        if channel == EMISSION or not mask & (1 << channel) or mask & (1 << (PRIMVAR_BITS + channel)):
             continue
-        r, g, b = read1(textures, m, channel, prim, bu, bv, s, t, footprint)
-        r, g, b = min(max(r, 0.0), 1.0), min(max(g, 0.0), 1.0), min(max(b, 0.0), 1.0)
-        if channel == BASE_COLOR:
-            row[0, surface.BASE], row[0, surface.BASE + 1], row[0, surface.BASE + 2] = r, g, b
-        elif channel == ROUGHNESS:
-            row[0, surface.ROUGHNESS] = r
-        elif channel == METALLIC:
-            row[0, surface.METALLIC] = r
-        elif textures.cutout[m] <= 0.0:
-            row[0, surface.GLASS] = 1.0 - r
+        r, g, b = value1(textures, m, channel, s, t, footprint)
+        set_input1(textures, m, channel, r, g, b)
+    if mask >> PRIMVAR_BITS:
+        primvar_inputs1(textures, m, prim, bu, bv)
     surface.derive1(row, 0)
 
 
@@ -201,8 +214,10 @@ def emission1(textures, m, prim, bu, bv, footprint):
 
 @leaf(inline=False)
 def opacity1(textures, m, prim, bu, bv, footprint):
+    if textures.masks[m] & (1 << (PRIMVAR_BITS + OPACITY)):
+        return corner_value1(textures.corners, prim, bu, bv)[0]
     s, t = hit_st1(textures.corners, prim, bu, bv)
-    return read1(textures, m, OPACITY, prim, bu, bv, s, t, footprint)[0]
+    return value1(textures, m, OPACITY, s, t, footprint)[0]
 
 
 @leaf
