@@ -122,6 +122,12 @@ def render(engine, depsgraph) -> None:
 def _import_engine() -> None:
     try:
         import troupe.backend.engines.local  # noqa: F401 - imported for its side effect: numba is loaded
+        from numba.core.registry import cpu_target
+
+        # numba imports more of itself (its string and character types) when it first loads or compiles a
+        # function; on the preview's job thread that import crashed Blender 3.4 under Xvfb too (SIGSEGV in
+        # unmarshalling numba.cpython.unicode, loading the cached kernel for the first preview).
+        cpu_target.target_context.refresh()
     finally:
         _engine_imported.set()  # a failed import is the preview's to report
 
