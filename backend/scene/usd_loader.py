@@ -7,6 +7,10 @@ one is):
   and is also what Mitsuba's OBJ loader does. Faces with fewer than 3 vertices are dropped with a warning.
 * A triangle's front face is cross(v1-v0, v2-v0) in world space: `orientation = "leftHanded"` and mirroring
   transforms (negative determinant) both flip the winding so that this stays true.
+* A mesh that authors `subdivisionScheme = "catmullClark"` (or "loop", with a warning) is refined at load
+  (`_subdivision`, subdivision.py) and its primvars with it; its normals are ignored, as USD says, for smooth ones
+  of the limit surface. An unauthored scheme, whose fallback is catmullClark, renders the faces themselves, as
+  usdview does at its default complexity (and as assets exported without subdivision expect); "bilinear" too.
 * Shading normals come from `primvars:normals` (else `normals`) with vertex, varying, faceVarying, uniform or
   constant interpolation, transformed by the inverse transpose; without them (or where they are zero or not finite)
   the flat face normal is used.
@@ -72,6 +76,7 @@ from pxr import Sdf, Usd, UsdGeom, UsdLux, UsdRender, UsdShade
 from . import texture_bindings as layout
 from .scene_data import DISK, DISTANT, DOME, FAC_CONSTANT, FAC_FRESNEL, FAC_LAYER_FACING, FAC_LAYER_FRESNEL, \
     RAY_KINDS, RECT, SEEN_BY_ALL, SEEN_BY_CAMERA, SEEN_BY_SHADOW, SPHERE, Camera, SceneData
+from .subdivision import SubdividedMesh
 from .usd_textures import MISSING_MODES, MISSING_RGBA, StageTextures, texture_source
 
 log = logging.getLogger(__name__)
@@ -117,6 +122,11 @@ _CONSTANT_FACTOR = (FAC_CONSTANT, 0.0, 1.0, 0.0)  # closures' (kind, parameter, 
 # The rest are either rendered or rightly ignored by a path tracer: occlusion is a rasteriser's hint, and
 # clearcoatRoughness and opacityThreshold only act through clearcoat and opacity.
 _INERT_AT_FALLBACK = {"clearcoat", "displacement", "normal"}
+# A mesh that authors subdivisionScheme "catmullClark" is refined this many times (subdivision.py) unless its
+# `troupe:subdivisionLevel` (an int) says otherwise: a quad becomes 64, and a cube's cage renders within 0.6 % of
+# a level-6 copy in every region (tests/test_subdivision.py; once, 13 %); fewer times where it would make more
+# faces than the second number.
+SUBDIVISION_LEVEL, MAX_SUBDIVIDED_FACES = 3, 1 << 21
 
 
 class SceneError(ValueError):
@@ -153,14 +163,17 @@ def load_stage(stage: Usd.Stage, name: str, camera: str | None = None,
 class _MeshGeometry:
     """One mesh's triangles in its own space, shared by all its instances."""
 
-    def __init__(self, positions, normals, tri_face, face_count, double_sided, vertex_ids, corners):
+    def __init__(self, positions, normals, tri_face, face_count, double_sided, vertex_ids, corners,
+                 subdivision: SubdividedMesh | None = None):
         self.positions = positions  # (T, 3, 3) float64
         self.normals = normals  # (T, 3, 3) float64 or None
         self.tri_face = tri_face  # (T,) int64: the face each triangle came from
         self.face_count = face_count
         self.double_sided = double_sided
-        # Each triangle's point indices and face-vertex (corner) indices, for the primvars read later.
+        # Each triangle's point indices and face-vertex (corner) indices, for the primvars read later: of the
+        # refined mesh where the mesh is subdivided (`subdivision`, which refines the primvars the same way).
         self.vertex_ids, self.corners = vertex_ids, corners
+        self.subdivision = subdivision
         self.texcoords: dict[str, np.ndarray | None] = {}  # primvar name -> (T, 3, 2) float64, as read
         self.corner_values: dict[tuple, np.ndarray] = {}  # (primvar name, fallback) -> (T, 3, 3) float64
 
@@ -191,7 +204,6 @@ class _StageReader:
         self.environment: tuple[np.ndarray, np.ndarray] | None = None  # a textured dome's map and rotation
         self.cameras: list[Usd.Prim] = []
         self.settings: list[Usd.Prim] = []
-        self.subdivided: list[str] = []
 
     def warn(self, message: str) -> None:
         self.warnings.append(message)
@@ -223,9 +235,6 @@ class _StageReader:
             elif type_name not in _STRUCTURAL_TYPES:
                 self.warn(f"{prim.GetPath()}: {type_name} is not supported; skipped")
                 it.PruneChildren()
-        if self.subdivided:
-            shown = ", ".join(self.subdivided[:5]) + (" ..." if len(self.subdivided) > 5 else "")
-            self.warn(f"{len(self.subdivided)} meshes ask for subdivision, rendered as their control cage: {shown}")
         return self._assemble()
 
     def _hidden(self, prim: Usd.Prim) -> bool:
@@ -360,13 +369,13 @@ class _StageReader:
         values = values.reshape(len(values), -1) if values.size else values.reshape(0, 3)
         if values.shape[1] == 1:
             values = np.repeat(values, 3, axis=1)
-        ids = self._corner_lookup(primvar.GetInterpolation(), geometry)
-        if ids is None or values.shape[1] != 3 or len(values) <= ids.max(initial=-1):
+        at_corners = self._at_corners(primvar, values, geometry) if values.shape[1] == 3 else None
+        if at_corners is None:
             self.warn(f"{prim.GetPath()}: primvar {name!r} ({len(values)} values of {values.shape[1]}, "
                       f"{primvar.GetInterpolation()}) does not fit the mesh; the reader's fallback {_vec(fallback)} "
                       "is used")
             return filled
-        return np.nan_to_num(values[ids])
+        return np.nan_to_num(at_corners)
 
     def _read_st(self, prim: Usd.Prim, geometry: _MeshGeometry, name: str) -> np.ndarray:
         primvar = UsdGeom.PrimvarsAPI(prim).GetPrimvar(name)
@@ -376,23 +385,43 @@ class _StageReader:
             return zeros
         values = np.asarray(primvar.ComputeFlattened(self.time) or [], dtype=np.float64)
         values = values.reshape(-1, values.shape[-1] if values.ndim > 1 else 1)[:, :2]
-        ids = self._corner_lookup(primvar.GetInterpolation(), geometry)
-        if ids is None or values.shape[1] != 2 or len(values) <= ids.max(initial=-1):
+        at_corners = self._at_corners(primvar, values, geometry) if values.shape[1] == 2 else None
+        if at_corners is None:
             self.warn(f"{prim.GetPath()}: primvar {name!r} ({len(values)} values, {primvar.GetInterpolation()}) does "
                       "not fit the mesh; its textures read st (0, 0)")
             return zeros
-        return np.nan_to_num(values[ids])
+        return np.nan_to_num(at_corners)
 
-    @staticmethod
-    def _corner_lookup(interpolation, geometry: _MeshGeometry) -> np.ndarray | None:
-        """(T, 3) indices into a primvar's values of this interpolation; None for one not supported."""
+    def _at_corners(self, primvar: UsdGeom.Primvar, values: np.ndarray, geometry: _MeshGeometry):
+        """(T, 3, k) a primvar's flattened values (N, k) at the mesh's triangles' corners, refined with the mesh
+        where it is subdivided; None for an interpolation not supported or too few values."""
+        interpolation = primvar.GetInterpolation()
         lookup = {
             UsdGeom.Tokens.vertex: geometry.vertex_ids, UsdGeom.Tokens.varying: geometry.vertex_ids,
             UsdGeom.Tokens.faceVarying: geometry.corners,
             UsdGeom.Tokens.uniform: np.repeat(geometry.tri_face[:, None], 3, axis=1),
             UsdGeom.Tokens.constant: np.zeros_like(geometry.vertex_ids),
         }
-        return lookup.get(interpolation)
+        subdivision = geometry.subdivision
+        if interpolation not in lookup:
+            return None
+        if subdivision is None or interpolation in (UsdGeom.Tokens.uniform, UsdGeom.Tokens.constant):
+            ids = lookup[interpolation]
+            return values[ids] if len(values) > ids.max(initial=-1) else None
+        if interpolation == UsdGeom.Tokens.faceVarying:
+            corner_count = len(subdivision.kept_corners)
+            if len(values) < corner_count:
+                return None
+            indices = np.asarray(primvar.GetIndices(self.time) if primvar.IsIndexed() else [], np.int64)
+            if len(indices) != corner_count:
+                indices = np.arange(corner_count)
+            own = np.zeros((indices.max(initial=-1) + 1, values.shape[1]))
+            own[indices] = values[:corner_count]
+            return subdivision.face_varying(own, indices)[geometry.corners]
+        if len(values) < subdivision.point_count:
+            return None
+        refine = subdivision.vertex if interpolation == UsdGeom.Tokens.vertex else subdivision.varying
+        return refine(values[:subdivision.point_count])[geometry.vertex_ids]
 
     def _geometry(self, prim: Usd.Prim) -> _MeshGeometry | None:
         key = prim.GetPrimInPrototype().GetPath() if prim.IsInstanceProxy() else prim.GetPath()
@@ -415,13 +444,14 @@ class _StageReader:
             bad = indices[(indices < 0) | (indices >= len(points))][0]
             raise SceneError(f"{self.name}: {path}: faceVertexIndices holds {bad}, out of range for "
                              f"{len(points)} points")
-        scheme = mesh.GetSubdivisionSchemeAttr()
-        if scheme.HasAuthoredValue() and scheme.Get() != UsdGeom.Tokens.none:
-            self.subdivided.append(str(path))
-
         small = counts < 3
         if small.any():
             self.warn(f"{path}: {int(small.sum())} faces with fewer than 3 vertices dropped")
+        face_count = len(counts)
+        subdivision = self._subdivision(mesh, counts, indices, len(points))
+        if subdivision is not None:
+            points = subdivision.vertex(points)
+            counts, indices = subdivision.points.counts, subdivision.points.indices
         tri_per_face = np.maximum(counts - 2, 0)
         face_start = np.cumsum(counts) - counts
         tri_face = np.repeat(np.arange(len(counts)), tri_per_face)
@@ -436,13 +466,54 @@ class _StageReader:
         finite = np.isfinite(positions).all(axis=(1, 2))
         if not finite.all():
             self.warn(f"{path}: {int((~finite).sum())} triangles with NaN/Inf points dropped")
-        normals = self._normals(mesh, len(points), len(counts), len(indices), vertex_ids, corners, tri_face)
+        if subdivision is None:
+            normals = self._normals(mesh, len(points), len(counts), len(indices), vertex_ids, corners, tri_face)
+        else:
+            normals = _smooth_normals(positions, vertex_ids, subdivision.points.creased, len(points))
+            tri_face = subdivision.points.parent_face[tri_face]
         positions, tri_face = positions[finite], tri_face[finite]
         if normals is not None:
             normals = normals[finite]
         double_sided = bool(mesh.GetDoubleSidedAttr().Get(self.time))
-        return _MeshGeometry(positions, normals, tri_face, len(counts), double_sided, vertex_ids[finite],
-                             corners[finite])
+        return _MeshGeometry(positions, normals, tri_face, face_count, double_sided, vertex_ids[finite],
+                             corners[finite], subdivision)
+
+    def _subdivision(self, mesh: UsdGeom.Mesh, counts, indices, point_count) -> SubdividedMesh | None:
+        """The mesh's Catmull–Clark refinement (subdivision.py), at its `troupe:subdivisionLevel` (else
+        SUBDIVISION_LEVEL, fewer where that would pass MAX_SUBDIVIDED_FACES); None for a mesh that is not
+        subdivided. USD ignores the normals of a subdivided mesh; so does this."""
+        path, scheme = mesh.GetPath(), mesh.GetSubdivisionSchemeAttr().Get(self.time)
+        if scheme in (UsdGeom.Tokens.none, UsdGeom.Tokens.bilinear) or \
+                not mesh.GetSubdivisionSchemeAttr().HasAuthoredValue():
+            return None
+        if scheme != UsdGeom.Tokens.catmullClark:
+            self.warn(f"{path}: subdivisionScheme {scheme!r} is not supported; Catmull-Clark is used")
+        authored = mesh.GetPrim().GetAttribute("troupe:subdivisionLevel")
+        asked = int(authored.Get(self.time)) if authored and authored.HasAuthoredValue() else SUBDIVISION_LEVEL
+        level = max(asked, 0)
+        while level > 0 and int(counts[counts >= 3].sum()) * 4 ** (level - 1) > MAX_SUBDIVIDED_FACES:
+            level -= 1
+        if level < asked:
+            self.warn(f"{path}: subdivided {level} times, not {asked}: that would make more than "
+                      f"{MAX_SUBDIVIDED_FACES} faces")
+        if level == 0:
+            return None
+        boundary = mesh.GetInterpolateBoundaryAttr().Get(self.time)
+        if boundary == UsdGeom.Tokens.none:
+            self.warn(f"{path}: interpolateBoundary 'none' is not supported; 'edgeOnly' is used")
+        creases = _creases(mesh, self.time, point_count)
+        corner_ids = np.asarray(mesh.GetCornerIndicesAttr().Get(self.time) or [], np.int64)
+        corner_sharpness = np.asarray(mesh.GetCornerSharpnessesAttr().Get(self.time) or [], np.float64)
+        holes = np.asarray(mesh.GetHoleIndicesAttr().Get(self.time) or [], np.int64)
+        if len(corner_ids) != len(corner_sharpness) or creases is None or \
+                (len(corner_ids) and (corner_ids.min() < 0 or corner_ids.max() >= point_count)):
+            self.warn(f"{path}: its creases or corners do not fit the mesh; subdivided without them")
+            creases, corner_ids, corner_sharpness = None, corner_ids[:0], corner_sharpness[:0]
+        linear = mesh.GetFaceVaryingLinearInterpolationAttr().Get(self.time) == UsdGeom.Tokens.all
+        return SubdividedMesh(counts, indices, point_count, level, creases=creases,
+                              corners=(corner_ids, corner_sharpness),
+                              boundary_corners=boundary not in (UsdGeom.Tokens.edgeOnly, UsdGeom.Tokens.none),
+                              holes=holes, face_varying_linear=linear)
 
     def _normals(self, mesh, n_points, n_faces, n_corners, vertex_ids, corners, tri_face) -> np.ndarray | None:
         primvar = UsdGeom.PrimvarsAPI(mesh).GetPrimvar("normals")
@@ -1224,3 +1295,36 @@ def _unit_or_fallback(normals: np.ndarray, face_normals: np.ndarray) -> tuple[np
     good = np.isfinite(normals).all(axis=2, keepdims=True) & (length > 1e-30)
     unit = np.where(good, normals / np.where(good, length, 1.0), face_normals[:, None, :])
     return unit, int((~good).sum())
+
+
+def _creases(mesh: UsdGeom.Mesh, time, point_count: int) -> tuple[np.ndarray, np.ndarray] | None:
+    """A mesh's creases as (K, 2) point pairs and their sharpness: each crease a chain of creaseLengths points of
+    creaseIndices, sharp by one creaseSharpnesses value, or by one a pair; None when they do not fit."""
+    ids = np.asarray(mesh.GetCreaseIndicesAttr().Get(time) or [], np.int64)
+    lengths = np.asarray(mesh.GetCreaseLengthsAttr().Get(time) or [], np.int64)
+    sharpness = np.asarray(mesh.GetCreaseSharpnessesAttr().Get(time) or [], np.float64)
+    if lengths.sum() != len(ids) or (lengths < 2).any() or \
+            (len(ids) and (ids.min() < 0 or ids.max() >= point_count)):
+        return None
+    pairs_per = lengths - 1
+    if len(sharpness) == len(lengths):
+        sharpness = np.repeat(sharpness, pairs_per)
+    elif len(sharpness) != pairs_per.sum():
+        return None
+    starts = np.repeat(np.cumsum(lengths) - lengths, pairs_per)
+    along = np.arange(pairs_per.sum()) - np.repeat(np.cumsum(pairs_per) - pairs_per, pairs_per)
+    return np.stack([ids[starts + along], ids[starts + along + 1]], axis=1), sharpness
+
+
+def _smooth_normals(positions: np.ndarray, vertex_ids: np.ndarray, creased: np.ndarray, point_count: int):
+    """(T, 3, 3) normals of a subdivided mesh's triangles: at each point the area-weighted mean of its triangles',
+    except at points on a crease between two faces, where each triangle keeps its own (a crease is a hard edge)."""
+    face = np.cross(positions[:, 1] - positions[:, 0], positions[:, 2] - positions[:, 0])
+    face = np.nan_to_num(face)
+    at_points = np.stack([np.bincount(vertex_ids.reshape(-1), np.repeat(face[:, k], 3), minlength=point_count)
+                          for k in range(3)], axis=1)
+    normals = at_points[vertex_ids]
+    hard = creased[vertex_ids]
+    normals[hard] = np.repeat(face[:, None], 3, axis=1)[hard]
+    return normals
+
