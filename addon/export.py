@@ -33,6 +33,7 @@ import bpy
 import numpy as np
 from pxr import Gf, Sdf, Tf, Usd, UsdGeom, UsdLux, UsdRender, UsdShade, Vt
 
+from .programs import GENERATED, BumpInput, ProgramInput, bump_input, program_input, write_bump, write_program
 from .textures import (TextureInput, attribute_input, color_primvar, from_socket, normal_map_input, texture_input,
                        uv_primvar, write_textures)
 
@@ -228,6 +229,7 @@ def _value(node, material_name, warn, *names, default=None):
 
 
 CONSTANT_NODES = ("ShaderNodeRGB", "ShaderNodeValue")
+PROGRAM_INPUTS = ("diffuseColor", "roughness", "metallic", "opacity")  # what a shading program may compute
 # Blender's implicit conversion of a colour to a float socket: the scene-linear (Rec. 709) luminance.
 LUMINANCE = (0.2126, 0.7152, 0.0722)
 
@@ -248,12 +250,15 @@ def _ior_from_f0(f0: float) -> float:
 
 
 def _textured(node, name, warn, surface: Surface, usd_input: str, *names, scalar=False) -> bool:
-    """Record the Image Texture (or, for a colour, the colour attribute) that feeds the node's input `names` as
-    `usd_input`'s texture; False when none does (the caller then reads the input's value)."""
+    """Record the Image Texture (or, for a colour, the colour attribute; or a network of colour and value nodes,
+    programs.py) that feeds the node's input `names` as `usd_input`'s texture; False when none does (the caller
+    then reads the input's value)."""
     socket = _input(node, *names)
     texture = None if socket is None else texture_input(socket, f"material '{name}'", warn, scalar=scalar)
     if texture is None and socket is not None and socket.type == "RGBA" and usd_input == "diffuseColor":
         texture = attribute_input(socket, f"material '{name}'", warn)
+    if texture is None and socket is not None and usd_input in PROGRAM_INPUTS:
+        texture = program_input(socket, f"material '{name}'", warn)
     if texture is not None:
         surface.textures[usd_input] = texture
     return texture is not None
@@ -269,6 +274,17 @@ def _own_value(node, name, warn, surface, usd_input, *names, scalar=False, defau
         except TypeError:
             return float(value)
     return _value(node, name, warn, *names, default=default)
+
+
+def _bent_normal(node, name, warn, surface: Surface) -> None:
+    """Record what bends the shader's Normal: a Bump node's height network, or a Normal Map of an image."""
+    socket = node.inputs["Normal"]
+    if _linked_from(socket) is not None and _linked_from(socket).bl_idname == "ShaderNodeBump":
+        normal = bump_input(socket, f"material '{name}'", warn)
+    else:
+        normal = normal_map_input(socket, f"material '{name}'", warn)
+    if normal is not None:
+        surface.textures["normal"] = normal
 
 
 def convert_principled(node, name, warn) -> Surface:
@@ -316,9 +332,7 @@ def convert_principled(node, name, warn) -> Surface:
         value = _value(node, name, warn, *names, default=neutral)
         if value != neutral:
             warn(f"material '{name}': Principled BSDF {label} ({value:g}) is not supported; rendered without it")
-    normal = normal_map_input(node.inputs["Normal"], f"material '{name}'", warn)
-    if normal is not None:
-        surface.textures["normal"] = normal
+    _bent_normal(node, name, warn, surface)
     socket = _input(node, "Coat Normal", "Clearcoat Normal")
     if socket is not None and _linked_from(socket) is not None:
         warn(f"material '{name}': '{socket.name}' of '{node.name}' is linked; a coat is not supported")
@@ -332,9 +346,7 @@ def convert_diffuse(node, name, warn) -> Surface:
         warn(f"material '{name}': Diffuse BSDF roughness {roughness:g} (Oren-Nayar) is rendered as Lambertian")
     surface = Surface(name=name, roughness=1.0, specular=(0.0, 0.0, 0.0))
     surface.diffuse = _own_value(node, name, warn, surface, "diffuseColor", "Color")
-    normal = normal_map_input(node.inputs["Normal"], f"material '{name}'", warn)
-    if normal is not None:
-        surface.textures["normal"] = normal
+    _bent_normal(node, name, warn, surface)
     return surface
 
 
@@ -354,9 +366,7 @@ def convert_glossy(node, name, warn) -> Surface:
     anisotropy = _value(node, name, warn, "Anisotropy", default=0.0)
     if anisotropy:
         warn(f"material '{name}': Glossy BSDF anisotropy {anisotropy:g} is rendered isotropic")
-    normal = normal_map_input(node.inputs["Normal"], f"material '{name}'", warn)
-    if normal is not None:
-        surface.textures["normal"] = normal
+    _bent_normal(node, name, warn, surface)
     return surface
 
 
@@ -454,8 +464,9 @@ def _corner_normals(mesh) -> np.ndarray:
     return corners.reshape(-1, 3)
 
 
-def mesh_parts(mesh) -> list[MeshPart]:
-    """A Blender mesh → its triangles, split by material slot, with corner normals where any face is smooth."""
+def mesh_parts(mesh, texture_space=None) -> list[MeshPart]:
+    """A Blender mesh → its triangles, split by material slot, with corner normals where any face is smooth; with
+    a `texture_space` (location, size), also its Generated texture coordinates (programs.GENERATED)."""
     mesh.calc_loop_triangles()
     count = len(mesh.loop_triangles)
     if count == 0:
@@ -474,6 +485,11 @@ def mesh_parts(mesh) -> list[MeshPart]:
     corners = _corner_normals(mesh) if smooth.any() or mesh.has_custom_normals else None
     uv_layers = _corner_uvs(mesh)
     color_layers = _corner_colors(mesh)
+    if texture_space is not None:
+        loop_vertices = np.empty(len(mesh.loops), np.int32)
+        mesh.loops.foreach_get("vertex_index", loop_vertices)
+        location, size = (np.asarray(v, np.float32) for v in texture_space)
+        color_layers[GENERATED] = ((points - location) / np.where(size != 0, size, 1) * 0.5 + 0.5)[loop_vertices]
     # Blender clamps a material index past the last slot to the last slot.
     slots = np.clip(slots, 0, max(len(mesh.materials) - 1, 0))
     parts = []
@@ -524,11 +540,17 @@ def _corner_colors(mesh) -> dict[str, np.ndarray]:
     return layers
 
 
-def convert_geometry(obj) -> list[MeshPart]:
-    """An evaluated object's geometry, modifiers applied → mesh parts in its local space."""
+def convert_geometry(obj, generated: bool = False) -> list[MeshPart]:
+    """An evaluated object's geometry, modifiers applied → mesh parts in its local space; `generated`: with the
+    Generated texture coordinates of its mesh's texture space (Blender's: the original mesh's bounds)."""
+    texture_space = None
+    if generated:
+        data = obj.original.data
+        if hasattr(data, "texspace_location"):
+            texture_space = (tuple(data.texspace_location), tuple(data.texspace_size))
     mesh = obj.to_mesh()
     try:
-        return mesh_parts(mesh) if mesh is not None else []
+        return mesh_parts(mesh, texture_space) if mesh is not None else []
     finally:
         obj.to_mesh_clear()
 
@@ -868,7 +890,13 @@ def _write_preview_surface(stage, path: Sdf.Path, surface: Surface) -> UsdShade.
         shader.CreateInput("troupe:glossy", Sdf.ValueTypeNames.Bool).Set(True)
     if surface.opacity_threshold > 0.0:
         shader.CreateInput("opacityThreshold", Sdf.ValueTypeNames.Float).Set(surface.opacity_threshold)
-    write_textures(stage, path, shader, surface.textures)
+    write_textures(stage, path, shader, {k: t for k, t in surface.textures.items()
+                                         if not isinstance(t, (ProgramInput, BumpInput))})
+    for input_name, program in sorted(surface.textures.items()):
+        if isinstance(program, ProgramInput):
+            write_program(stage, path, shader, input_name, program)
+        elif isinstance(program, BumpInput):
+            write_bump(stage, path, shader, program)
     shader.CreateOutput("surface", Sdf.ValueTypeNames.Token)
     return shader
 
@@ -961,6 +989,7 @@ class _StageWriter:
         self.stage.CreateClassPrim(PROTOTYPES)
         self.names = _Names()
         self.materials: dict[object, Sdf.Path] = {}
+        self.generated: set[object] = set()  # the materials that read Generated texture coordinates
         self.prototypes: dict[object, _Prototype | None] = {}
 
     def material(self, material) -> Sdf.Path:
@@ -970,13 +999,19 @@ class _StageWriter:
             path = self.names.child(LOOKS, surface.name)
             write_material(self.stage, path, surface)
             self.materials[key] = path
+            if _reads_generated(surface):
+                self.generated.add(key)
         return self.materials[key]
+
+    def reads_generated(self, material) -> bool:
+        self.material(material)
+        return (material.original.name_full if material is not None else None) in self.generated
 
     def prototype(self, obj, materials) -> _Prototype | None:
         key = (obj.data.as_pointer() if obj.data is not None else obj.as_pointer(),
                tuple(m.as_pointer() if m is not None else 0 for m in materials))
         if key not in self.prototypes:
-            parts = convert_geometry(obj)
+            parts = convert_geometry(obj, any(self.reads_generated(m) for m in materials))
             if not parts:
                 self.prototypes[key] = None
             else:
@@ -1003,6 +1038,14 @@ class _StageWriter:
 
     def light(self, light: Light) -> None:
         write_light(self.stage, self.names.child(LIGHTS, light.name), light)
+
+
+def _reads_generated(surface: Surface | Mixture | None) -> bool:
+    if isinstance(surface, Mixture):
+        return _reads_generated(surface.first) or _reads_generated(surface.second)
+    programs = [t.height if isinstance(t, BumpInput) else t for t in surface.textures.values()] \
+        if surface is not None else []
+    return any(isinstance(t, ProgramInput) and t.reads_generated for t in programs)
 
 
 def _instance_name(instance) -> str:

@@ -218,7 +218,6 @@ def write_textures(stage, material_path: Sdf.Path, shader: UsdShade.Shader,
                    textures: dict[str, TextureInput | AttributeInput]):
     """UsdUVTexture networks (and UsdPrimvarReader_float3s of colour attributes) under the material, each connected
     to its input of the UsdPreviewSurface."""
-    readers: dict[str, UsdShade.Shader] = {}
     for input_name, texture in sorted(textures.items()):
         if isinstance(texture, AttributeInput):
             reader = UsdShade.Shader.Define(stage, material_path.AppendChild(f"Attribute_{input_name}"))
@@ -228,35 +227,41 @@ def write_textures(stage, material_path: Sdf.Path, shader: UsdShade.Shader,
             surface_input = shader.GetInput(input_name) or shader.CreateInput(input_name, Sdf.ValueTypeNames.Color3f)
             surface_input.ConnectToSource(reader.ConnectableAPI(), "result")
             continue
-        if texture.uv not in readers:
-            reader = UsdShade.Shader.Define(stage, material_path.AppendChild(f"Reader_{texture.uv}"))
-            reader.CreateIdAttr("UsdPrimvarReader_float2")
-            reader.CreateInput("varname", Sdf.ValueTypeNames.Token).Set(texture.uv)
-            reader.CreateOutput("result", Sdf.ValueTypeNames.Float2)
-            readers[texture.uv] = reader
-        st_source = readers[texture.uv]
-        if texture.mapping is not None:
-            node = UsdShade.Shader.Define(stage, material_path.AppendChild(f"Mapping_{input_name}"))
-            node.CreateIdAttr("UsdTransform2d")
-            node.CreateInput("in", Sdf.ValueTypeNames.Float2).ConnectToSource(st_source.ConnectableAPI(), "result")
-            scale, rotation, translation = texture.mapping
-            node.CreateInput("scale", Sdf.ValueTypeNames.Float2).Set(Gf.Vec2f(*scale))
-            node.CreateInput("rotation", Sdf.ValueTypeNames.Float).Set(rotation)
-            node.CreateInput("translation", Sdf.ValueTypeNames.Float2).Set(Gf.Vec2f(*translation))
-            node.CreateOutput("result", Sdf.ValueTypeNames.Float2)
-            st_source = node
-        usd = UsdShade.Shader.Define(stage, material_path.AppendChild(f"Texture_{input_name}"))
-        usd.CreateIdAttr("UsdUVTexture")
-        usd.CreateInput("file", Sdf.ValueTypeNames.Asset).Set(Sdf.AssetPath(texture.file))
-        usd.CreateInput("sourceColorSpace", Sdf.ValueTypeNames.Token).Set(texture.colour_space)
-        usd.CreateInput("st", Sdf.ValueTypeNames.Float2).ConnectToSource(st_source.ConnectableAPI(), "result")
-        for wrap in ("wrapS", "wrapT"):
-            usd.CreateInput(wrap, Sdf.ValueTypeNames.Token).Set(texture.wrap)
-        usd.CreateInput("scale", Sdf.ValueTypeNames.Float4).Set(Gf.Vec4f(*texture.scale))
-        usd.CreateInput("bias", Sdf.ValueTypeNames.Float4).Set(Gf.Vec4f(*texture.bias))
-        output_type = Sdf.ValueTypeNames.Float3 if texture.output == "rgb" else Sdf.ValueTypeNames.Float
-        usd.CreateOutput(texture.output, output_type)
+        usd = write_uv_texture(stage, material_path, material_path.AppendChild(f"Texture_{input_name}"), texture,
+                               material_path.AppendChild(f"Mapping_{input_name}"))
         input_type = {"diffuseColor": Sdf.ValueTypeNames.Color3f, "emissiveColor": Sdf.ValueTypeNames.Color3f,
                       "normal": Sdf.ValueTypeNames.Normal3f}.get(input_name, Sdf.ValueTypeNames.Float)
         surface_input = shader.GetInput(input_name) or shader.CreateInput(input_name, input_type)
         surface_input.ConnectToSource(usd.ConnectableAPI(), texture.output)
+
+
+def write_uv_texture(stage, material_path: Sdf.Path, path: Sdf.Path, texture: TextureInput,
+                     mapping_path: Sdf.Path) -> UsdShade.Shader:
+    """A UsdUVTexture at `path` reading its st from the material's reader of its UV map (one per map), through a
+    UsdTransform2d at `mapping_path` where it is mapped."""
+    st_source = UsdShade.Shader.Define(stage, material_path.AppendChild(f"Reader_{texture.uv}"))
+    st_source.CreateIdAttr("UsdPrimvarReader_float2")
+    st_source.CreateInput("varname", Sdf.ValueTypeNames.Token).Set(texture.uv)
+    st_source.CreateOutput("result", Sdf.ValueTypeNames.Float2)
+    if texture.mapping is not None:
+        node = UsdShade.Shader.Define(stage, mapping_path)
+        node.CreateIdAttr("UsdTransform2d")
+        node.CreateInput("in", Sdf.ValueTypeNames.Float2).ConnectToSource(st_source.ConnectableAPI(), "result")
+        scale, rotation, translation = texture.mapping
+        node.CreateInput("scale", Sdf.ValueTypeNames.Float2).Set(Gf.Vec2f(*scale))
+        node.CreateInput("rotation", Sdf.ValueTypeNames.Float).Set(rotation)
+        node.CreateInput("translation", Sdf.ValueTypeNames.Float2).Set(Gf.Vec2f(*translation))
+        node.CreateOutput("result", Sdf.ValueTypeNames.Float2)
+        st_source = node
+    usd = UsdShade.Shader.Define(stage, path)
+    usd.CreateIdAttr("UsdUVTexture")
+    usd.CreateInput("file", Sdf.ValueTypeNames.Asset).Set(Sdf.AssetPath(texture.file))
+    usd.CreateInput("sourceColorSpace", Sdf.ValueTypeNames.Token).Set(texture.colour_space)
+    usd.CreateInput("st", Sdf.ValueTypeNames.Float2).ConnectToSource(st_source.ConnectableAPI(), "result")
+    for wrap in ("wrapS", "wrapT"):
+        usd.CreateInput(wrap, Sdf.ValueTypeNames.Token).Set(texture.wrap)
+    usd.CreateInput("scale", Sdf.ValueTypeNames.Float4).Set(Gf.Vec4f(*texture.scale))
+    usd.CreateInput("bias", Sdf.ValueTypeNames.Float4).Set(Gf.Vec4f(*texture.bias))
+    output_type = Sdf.ValueTypeNames.Float3 if texture.output == "rgb" else Sdf.ValueTypeNames.Float
+    usd.CreateOutput(texture.output, output_type)
+    return usd

@@ -1,7 +1,7 @@
-"""The add-on's bpy tests on Blender 5.3 too: the export, render, passes, region, sampling, denoise, light paths and
-extension tests (FILES), which run in the bpy module (5.0.1 in this suite's .venv, Python 3.11), run again in
-.venv-bpy53 (bpy 5.3, Python 3.13, made by scripts/setup-bpy53.sh), as one pytest run in a subprocess, and each of
-those files is a test here that passes only if all of its tests passed there."""
+"""The add-on's bpy tests on Blender 5.3 too: the export, render, passes, region, sampling, denoise, light paths,
+shading program and extension tests (FILES), which run in the bpy module (5.0.1 in this suite's .venv, Python
+3.11), run again in .venv-bpy53 (bpy 5.3, Python 3.13, made by scripts/setup-bpy53.sh), as one pytest run in a
+subprocess, and each of those files is a test here that passes only if all of its tests passed there."""
 from __future__ import annotations
 
 import os
@@ -24,7 +24,7 @@ FILES = ("test_blender_export.py", "test_blender_render.py", "test_blender_passe
          "test_blender_textures.py", "test_blender_viewport.py", "test_blender_thin_wall.py", "test_blender_region.py",
          "test_blender_sampling.py", "test_blender_denoise.py", "test_blender_light_paths.py",
          "test_blender_preview.py", "test_blender_environment.py", "test_blender_visibility.py",
-         "test_blender_mix_shader.py", "test_blender_color_attributes.py")
+         "test_blender_mix_shader.py", "test_blender_color_attributes.py", "test_blender_programs.py")
 
 
 @pytest.fixture(scope="module")

@@ -34,7 +34,8 @@ def every_feature_stage(tmp_path: Path) -> Path:
     """One stage with every kind of thing the kernel reads: image textures on each input (base colour, roughness,
     metallic, normal, emission, a cut-out's opacity), smooth and rough glass, a thin sheet, an emissive mesh, every
     UsdLux light, a lat-long environment map, ray visibility of objects and lights, a mixture of surfaces (a Mix
-    Shader), a colour read from the mesh's primvar (a UsdPrimvarReader_float3) and a thin-lens camera."""
+    Shader), a colour read from the mesh's primvar (a UsdPrimvarReader_float3), a shading program (a Checker times an
+    image) and a thin-lens camera."""
     stage = new_stage(tmp_path, "features.usda")
     camera = UsdGeom.Camera(stage.GetPrimAtPath("/W/Cam"))
     camera.AddTranslateOp().Set(Gf.Vec3d(0, 0, 5))
@@ -84,6 +85,7 @@ def every_feature_stage(tmp_path: Path) -> Path:
     bind(stage, "/W/MixedBall", paint)
     coloured_quad(stage, "/W/Painted")
     bind(stage, "/W/Painted", reading_material(stage, "/W/Looks/Painted"))
+    plane("/W/Chequered", 0.25, program_material(stage, "/W/Looks/Program", tmp_path / "colour.png"))
     lamp = uv_sphere(stage, "/W/Lamp", radius=0.2, rings=6, segments=12)
     lamp.AddTranslateOp().Set(Gf.Vec3d(0, 0.8, 1.5))
     bind(stage, "/W/Lamp", preview_material(stage, "/W/Looks/Lamp", emissiveColor=(4.0, 4.0, 4.0)))
@@ -100,6 +102,33 @@ def every_feature_stage(tmp_path: Path) -> Path:
         stage.GetPrimAtPath(path).CreateAttribute(f"troupe:visibility:{kind}", Sdf.ValueTypeNames.Bool).Set(False)
     stage.GetRootLayer().Save()
     return tmp_path / "features.usda"
+
+
+def program_material(stage, path: str, image: Path) -> UsdShade.Material:
+    """A UsdPreviewSurface whose diffuseColor is a shading program: a troupe:MixRGB (multiply) of a Checker of the
+    mesh's st and a UsdUVTexture."""
+    material = preview_material(stage, path)
+    reader = UsdShade.Shader.Define(stage, path + "/St")
+    reader.CreateIdAttr("UsdPrimvarReader_float2")
+    st = reader.CreateOutput("result", Sdf.ValueTypeNames.Float2)
+    checker = UsdShade.Shader.Define(stage, path + "/Checker")
+    checker.CreateIdAttr("troupe:TexChecker")
+    checker.CreateInput("Vector", Sdf.ValueTypeNames.Vector3f).ConnectToSource(st)
+    texture = UsdShade.Shader.Define(stage, path + "/Image")
+    texture.CreateIdAttr("UsdUVTexture")
+    texture.CreateInput("file", Sdf.ValueTypeNames.Asset).Set(str(image))
+    texture.CreateInput("st", Sdf.ValueTypeNames.Float2).ConnectToSource(st)
+    mix = UsdShade.Shader.Define(stage, path + "/Mix")
+    mix.CreateIdAttr("troupe:MixRGB")
+    mix.CreateInput("blend_type", Sdf.ValueTypeNames.Token).Set("MULTIPLY")
+    mix.CreateInput("Fac", Sdf.ValueTypeNames.Float).Set(1.0)
+    mix.CreateInput("Color1", Sdf.ValueTypeNames.Color3f).ConnectToSource(
+        checker.CreateOutput("Color", Sdf.ValueTypeNames.Color3f))
+    mix.CreateInput("Color2", Sdf.ValueTypeNames.Color3f).ConnectToSource(
+        texture.CreateOutput("rgb", Sdf.ValueTypeNames.Float3))
+    UsdShade.Shader(stage.GetPrimAtPath(path + "/Surface")).CreateInput(
+        "diffuseColor", Sdf.ValueTypeNames.Color3f).ConnectToSource(mix.CreateOutput("Color", Sdf.ValueTypeNames.Color3f))
+    return material
 
 
 def fresh_cache_env(tmp_path: Path) -> dict:

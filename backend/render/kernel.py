@@ -345,9 +345,8 @@ def trace_unit(scene, scratch, corners, face_normals, vertex_normals, smooth, ma
                     mt, mi = materials, m  # the material's row, or its copy as its textures make it here
                     mask = masks[m]
                     if mask:
-                        footprint = spread * travelled * frames[prim, shading.ST_PER_WORLD]
-                        nx, ny, nz = shading.shade_textured1(materials, m, textures, prim, bu, bv, footprint, sx, sy,
-                                                             sz)
+                        nx, ny, nz = shading.shade_textured1(materials, m, textures, prim, bu, bv, spread * travelled,
+                                                             sx, sy, sz)
                         mt, mi = textures.row, 0
                         # A bent normal that faces away from the viewer would leave no valid reflection.
                         if -(dx * nx + dy * ny + dz * nz) > 0.0:

@@ -22,35 +22,38 @@ from typing import NamedTuple
 
 import numpy as np
 
+from ..scene.shading_program import PROGRAM_WIDTH, REGISTERS
 from ..scene.texture_bindings import (BASE_COLOR, BINDING, CHANNELS, EMISSION, IMAGE, METALLIC, NO_IMAGE, NORMAL,
-                                      OPACITY, OUTPUT, PRIMVAR, ROUGHNESS, SCALE, BIAS, ST, WRAP_S, WRAP_T)
-from . import texture
+                                      OPACITY, OUTPUT, PRIMVAR, PROGRAM, PROGRAM_START, ROUGHNESS, SCALE, BIAS, ST,
+                                      WRAP_S, WRAP_T)
+from . import bump, program, texture
 from .bsdfs import surface
+from .corners import corner_value1, hit_st1
 from .jit import leaf
 
 # Columns of `texture_frames`: each triangle's tangent (unit, world space), the sign of its bitangent, and the
 # scale from world lengths to st lengths on it.
 TANGENT, HANDEDNESS, ST_PER_WORLD = 0, 3, 4
 FRAME = 5
-# Columns of `KernelTextures.corners`: a corner's st, then, in a scene whose materials read a primvar, its value
-# (r, g, b; a float primvar in all three). One array rather than two: the kernel passes KernelTextures whole to the
-# functions it calls, and one more array there slowed a textured scene (McUsd) by several per cent.
-CORNER_ST, CORNER_VALUE = 0, 2
-PRIMVAR_BITS = CHANNELS  # see texture_masks
+OTHER_BITS, PROGRAM_BITS = CHANNELS, 2 * CHANNELS  # see texture_masks
+PROGRAMS = 1 + REGISTERS  # the first row of KernelTextures.row that holds a program
 
 
 class KernelTextures(NamedTuple):
     """What the kernel reads of a scene's textures, as one argument; empty arrays (of the same types) when the
     scene has none, so that every scene calls the same compiled kernel."""
 
-    corners: np.ndarray  # (T, 3, 2 or 5) float64 per triangle corner, or (0, 3, 2): see CORNER_ST
+    corners: np.ndarray  # (T, 3, 2 or 5) float64 per triangle corner, or (0, 3, 2): see corners.py
     frames: np.ndarray  # (T, FRAME) float64, or (0, FRAME)
     masks: np.ndarray  # (M,) int64
     cutout: np.ndarray  # (M,) float64: opacityThreshold, 0 where a material is no cut-out
     bindings: np.ndarray  # (M, CHANNELS, BINDING) float64, or (0, CHANNELS, BINDING)
     texels: np.ndarray  # (N, 4) float32
     table: np.ndarray  # (I, 1 + 3 K) int64
-    row: np.ndarray  # (1, surface.ROW) float64: the textured copy of a hit's material
+    # (PROGRAMS + P, surface.ROW) float64, the kernel's scratch and more: row 0 the textured copy of a hit's
+    # material, then the shading programs' REGISTERS, then the scene's P rows of shading programs (program.py) in
+    # their first PROGRAM_WIDTH columns. Not a field of their own: one more array here slowed McUsd by 5 %.
+    row: np.ndarray
 
 
 def kernel_textures(scene, triangles: np.ndarray, material_count: int) -> KernelTextures:
@@ -61,14 +64,24 @@ def kernel_textures(scene, triangles: np.ndarray, material_count: int) -> Kernel
     cutout = np.zeros(material_count) if threshold is None else np.asarray(threshold, np.float64).copy()
     return KernelTextures(
         corners=kernel_corners(texcoords, getattr(scene, "corner_values", None)),
-        frames=texture_frames(triangles, texcoords),
+        frames=texture_frames(triangles, texcoords, edges=bindings is not None and bool(
+            (bindings[:, NORMAL, IMAGE] == PROGRAM).any())),
         masks=texture_masks(bindings, material_count),
         cutout=cutout,
         bindings=np.ascontiguousarray(np.zeros((0, CHANNELS, BINDING)) if bindings is None else bindings,
                                       np.float64),
         texels=np.ascontiguousarray(np.zeros((0, 4)) if texels is None else texels, np.float32),
         table=np.ascontiguousarray(np.zeros((0, 4)) if table is None else table, np.int64),
-        row=np.zeros((1, surface.ROW)))
+        row=scratch_row(getattr(scene, "shading_programs", None)))
+
+
+def scratch_row(programs: np.ndarray | None) -> np.ndarray:
+    """`KernelTextures.row`: the scratch rows, then the scene's programs."""
+    count = 0 if programs is None else len(programs)
+    row = np.zeros((PROGRAMS + count, surface.ROW))
+    if count:
+        row[PROGRAMS:, :PROGRAM_WIDTH] = programs
+    return row
 
 
 def kernel_corners(texcoords: np.ndarray | None, corner_values: np.ndarray | None) -> np.ndarray:
@@ -82,20 +95,22 @@ def kernel_corners(texcoords: np.ndarray | None, corner_values: np.ndarray | Non
 
 
 def texture_masks(material_textures: np.ndarray | None, count: int) -> np.ndarray:
-    """(M,) int64: bit c set where input c of the material is textured (by an image or a primvar), and bit
-    PRIMVAR_BITS + c where by a primvar."""
+    """(M,) int64: bit c set where input c of the material is read from anything (an image, a primvar or a
+    program), bit OTHER_BITS + c where not from an image, and bit PROGRAM_BITS + c where from a program."""
     masks = np.zeros(count, np.int64)
     if material_textures is not None:
         for channel in range(CHANNELS):
             image = material_textures[:, channel, IMAGE]
             masks |= (image != NO_IMAGE).astype(np.int64) << channel
-            masks |= (image == PRIMVAR).astype(np.int64) << (PRIMVAR_BITS + channel)
+            masks |= ((image == PRIMVAR) | (image == PROGRAM)).astype(np.int64) << (OTHER_BITS + channel)
+            masks |= (image == PROGRAM).astype(np.int64) << (PROGRAM_BITS + channel)
     return masks
 
 
-def texture_frames(triangles: np.ndarray, texcoords: np.ndarray | None) -> np.ndarray:
-    """(T, FRAME) float64 per triangle: tangent, handedness and st-per-world scale (see the module docstring);
-    (0, FRAME) without texture coordinates."""
+def texture_frames(triangles: np.ndarray, texcoords: np.ndarray | None, edges: bool = False) -> np.ndarray:
+    """(T, FRAME) float64 per triangle: tangent, handedness and st-per-world scale (see the module docstring),
+    then, with `edges` (a scene with a Bump), its two edges (bump.EDGE1, EDGE2); (0, FRAME) without texture
+    coordinates."""
     if texcoords is None:
         return np.zeros((0, FRAME))
     p = triangles.astype(np.float64)
@@ -115,24 +130,8 @@ def texture_frames(triangles: np.ndarray, texcoords: np.ndarray | None) -> np.nd
     tangent = np.where(usable[:, None], tangent / np.where(length > 0, length, 1.0)[:, None], fallback)
     handedness = np.where(np.einsum("ij,ij->i", np.cross(normal, tangent), bitangent) < 0.0, -1.0, 1.0)
     st_per_world = np.sqrt(np.abs(det) / np.maximum(world_area, 1e-30))
-    return np.ascontiguousarray(np.concatenate([tangent, handedness[:, None], st_per_world[:, None]], axis=1))
-
-
-@leaf
-def hit_st1(corners, prim, bu, bv):
-    b0 = 1.0 - bu - bv
-    return (b0 * corners[prim, 0, CORNER_ST] + bu * corners[prim, 1, CORNER_ST] + bv * corners[prim, 2, CORNER_ST],
-            b0 * corners[prim, 0, CORNER_ST + 1] + bu * corners[prim, 1, CORNER_ST + 1] +
-            bv * corners[prim, 2, CORNER_ST + 1])
-
-
-@leaf
-def corner_value1(corners, prim, bu, bv):
-    b0 = 1.0 - bu - bv
-    k = CORNER_VALUE
-    return (b0 * corners[prim, 0, k] + bu * corners[prim, 1, k] + bv * corners[prim, 2, k],
-            b0 * corners[prim, 0, k + 1] + bu * corners[prim, 1, k + 1] + bv * corners[prim, 2, k + 1],
-            b0 * corners[prim, 0, k + 2] + bu * corners[prim, 1, k + 2] + bv * corners[prim, 2, k + 2])
+    columns = [tangent, handedness[:, None], st_per_world[:, None]] + ([dp1, dp2] if edges else [])
+    return np.ascontiguousarray(np.concatenate(columns, axis=1))
 
 
 @leaf
@@ -178,12 +177,22 @@ def set_input1(textures, m, channel, r, g, b):
 
 
 @leaf(inline=False)  # off the path of image textures: inside their loop, its branch slowed McUsd by 6 %
-def primvar_inputs1(textures, m, prim, bu, bv):
-    """The inputs of material m that read the mesh's primvar (PRIMVAR_BITS of its mask), set in textures.row[0]."""
-    r, g, b = corner_value1(textures.corners, prim, bu, bv)
+def other_inputs1(textures, m, prim, bu, bv, s, t, footprint):
+    """The inputs of material m read from the mesh's primvar or computed by a program (OTHER_BITS of its mask), set
+    in textures.row[0]."""
+    mask = textures.masks[m]
     for channel in range(OPACITY + 1):
-        if textures.masks[m] & (1 << (PRIMVAR_BITS + channel)):
+        if mask & (1 << (OTHER_BITS + channel)):
+            r, g, b = input_value1(textures, m, channel, prim, bu, bv, s, t, footprint)
             set_input1(textures, m, channel, r, g, b)
+
+
+@leaf
+def input_value1(textures, m, channel, prim, bu, bv, s, t, footprint):
+    """Input `channel` of material m where it is not read from an image: its program's result, or the primvar."""
+    if textures.masks[m] & (1 << (PROGRAM_BITS + channel)):
+        return program.run(textures, textures.bindings[m, channel, PROGRAM_START], prim, bu, bv, s, t, footprint)
+    return corner_value1(textures.corners, prim, bu, bv)
 
 
 @leaf
@@ -196,12 +205,12 @@ def textured_row1(materials, m, textures, prim, bu, bv, s, t, footprint):
     for c in range(surface.ROW):
         row[0, c] = materials[m, c]
     for channel in range(OPACITY + 1):  # one lookup site, not one per input: a smaller, faster kernel
-        if channel == EMISSION or not mask & (1 << channel) or mask & (1 << (PRIMVAR_BITS + channel)):
+        if channel == EMISSION or not mask & (1 << channel) or mask & (1 << (OTHER_BITS + channel)):
             continue
         r, g, b = value1(textures, m, channel, s, t, footprint)
         set_input1(textures, m, channel, r, g, b)
-    if mask >> PRIMVAR_BITS:
-        primvar_inputs1(textures, m, prim, bu, bv)
+    if mask >> OTHER_BITS:
+        other_inputs1(textures, m, prim, bu, bv, s, t, footprint)
     surface.derive1(row, 0)
 
 
@@ -214,9 +223,9 @@ def emission1(textures, m, prim, bu, bv, footprint):
 
 @leaf(inline=False)
 def opacity1(textures, m, prim, bu, bv, footprint):
-    if textures.masks[m] & (1 << (PRIMVAR_BITS + OPACITY)):
-        return corner_value1(textures.corners, prim, bu, bv)[0]
     s, t = hit_st1(textures.corners, prim, bu, bv)
+    if textures.masks[m] & (1 << (OTHER_BITS + OPACITY)):
+        return input_value1(textures, m, OPACITY, prim, bu, bv, s, t, footprint)[0]
     return value1(textures, m, OPACITY, s, t, footprint)[0]
 
 
@@ -244,11 +253,15 @@ def normal_mapped1(textures, m, prim, bu, bv, s, t, footprint, nx, ny, nz):
 
 
 @leaf
-def shade_textured1(materials, m, textures, prim, bu, bv, footprint, nx, ny, nz):
+def shade_textured1(materials, m, textures, prim, bu, bv, reach, nx, ny, nz):
     """Material m as its textures make it at the hit (in textures.row[0]) and the shading normal (nx, ny, nz) bent
-    by its normal map, if it has one. Not inlined: scenes without textures keep a small kernel loop."""
+    by its normal map or bump, if it has one; `reach` is the ray's footprint in world units. Not inlined: scenes
+    without textures keep a small kernel loop."""
+    footprint = reach * textures.frames[prim, ST_PER_WORLD]
     s, t = hit_st1(textures.corners, prim, bu, bv)
     textured_row1(materials, m, textures, prim, bu, bv, s, t, footprint)
     if textures.masks[m] & (1 << NORMAL):
+        if textures.masks[m] & (1 << (PROGRAM_BITS + NORMAL)):
+            return bump.bump1(textures, m, prim, bu, bv, reach, footprint, nx, ny, nz)
         return normal_mapped1(textures, m, prim, bu, bv, s, t, footprint, nx, ny, nz)
     return nx, ny, nz

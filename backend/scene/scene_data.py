@@ -98,6 +98,9 @@ class SceneData:
     texture_texels: np.ndarray | None = None
     texture_table: np.ndarray | None = None
     material_textures: np.ndarray | None = None
+    # The shading programs that inputs bound to image PROGRAM run (scene/shading_program.py lays them out; None:
+    # no input is computed by one): (P, PROGRAM_WIDTH) float64.
+    shading_programs: np.ndarray | None = None
     opacity_threshold: np.ndarray | None = None
     # Materials that are sums of weighted BSDFs (Mix Shader, Add Shader; None: none is): (C, 9) float64 rows
     # [material, closure row, weight r, g, b, FAC_* kind, its parameter, offset, slope], grouped by material, each

@@ -1,7 +1,9 @@
 """How SceneData says which image feeds which material input: the layout of `material_textures`.
 
 A material input fed by a texture has one binding row (the columns below): the image (its index in the packed
-images of `images.py`; PRIMVAR for a UsdPrimvarReader's, which reads the mesh's `corner_values` instead), which of UsdUVTexture's outputs feeds the input (rgb, r, g, b or a), its scale and bias
+images of `images.py`; PRIMVAR for a UsdPrimvarReader's, which reads the mesh's `corner_values` instead; PROGRAM
+for a shading program's, which starts at row PROGRAM_START of the scene's `shading_programs`), which of
+UsdUVTexture's outputs feeds the input (rgb, r, g, b or a), its scale and bias
 (applied after the lookup, as the UsdPreviewSurface specification says), its wrap modes, and the affine map from
 the mesh's st to the texture's (a UsdTransform2d between the primvar reader and the texture; the identity without
 one). `material_textures` is (M, CHANNELS, BINDING) float64, with image NO_IMAGE (−1) where an input has no
@@ -18,9 +20,9 @@ INPUT_NAMES = ("diffuseColor", "emissiveColor", "roughness", "metallic", "opacit
 # UsdUVTexture's outputs.
 OUTPUTS = {"rgb": 0, "r": 1, "g": 2, "b": 3, "a": 4}
 # Columns of a binding row.
-IMAGE, OUTPUT, SCALE, BIAS, WRAP_S, WRAP_T, ST = 0, 1, 2, 6, 10, 11, 12
-BINDING = 18
-NO_IMAGE, PRIMVAR = -1, -2
+IMAGE, OUTPUT, SCALE, BIAS, WRAP_S, WRAP_T, ST, PROGRAM_START = 0, 1, 2, 6, 10, 11, 12, 18
+BINDING = 19
+NO_IMAGE, PRIMVAR, PROGRAM = -1, -2, -3
 
 # UsdUVTexture's wrapS / wrapT, in the order the specification lists them.
 WRAP_BLACK, WRAP_CLAMP, WRAP_REPEAT, WRAP_MIRROR = range(4)

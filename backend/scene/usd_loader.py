@@ -1172,7 +1172,8 @@ class _StageReader:
     def _texture_arrays(self, material_count: int, triangle_count: int) -> dict:
         """SceneData's texture fields: the st of every triangle (0 where a mesh reads none), the packed images,
         and each material's bindings (image −1 where an input has no texture); all None without textures."""
-        names = ("texcoords", "corner_values", "texture_texels", "texture_table", "material_textures")
+        names = ("texcoords", "corner_values", "texture_texels", "texture_table", "material_textures",
+                 "shading_programs")
         if not self.textures:
             return dict.fromkeys(names)
         texcoords = np.concatenate([np.zeros((len(tris), 3, 2)) if st is None else st
@@ -1189,7 +1190,8 @@ class _StageReader:
             for channel, binding in channels.items():
                 bindings[row, channel] = binding
         texels, table = self.textures.images.pack()
-        return dict(zip(names, (texcoords.astype(np.float32), corner_values, texels, table, bindings)))
+        programs = np.concatenate(self.textures.programs) if self.textures.programs else None
+        return dict(zip(names, (texcoords.astype(np.float32), corner_values, texels, table, bindings, programs)))
 
 
 # ---------------------------------------------------------------------------------------------------------------

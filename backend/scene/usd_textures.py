@@ -28,6 +28,7 @@ import numpy as np
 from pxr import Sdf, Usd, UsdShade
 
 from . import texture_bindings as layout
+from .shading_program import BUMP, IMAGE, PRIMVAR, PROGRAM_IDS, PROGRAM_WIDTH, TEXCOORD, ProgramBuilder, ProgramError
 
 DEFAULT_VARNAME = "st"
 MISSING_MODES = ("error", "magenta")
@@ -42,12 +43,14 @@ PRIMVAR_INPUTS = ("diffuseColor", "roughness", "metallic", "opacity")
 
 
 def texture_source(shader_input: UsdShade.Input):
-    """The UsdUVTexture or UsdPrimvarReader shader and output name an input reads, or None when it reads none."""
+    """The UsdUVTexture, UsdPrimvarReader or shading program node (shading_program.py) and output name an input
+    reads, or None when it reads none."""
     for attr in shader_input.GetValueProducingAttributes():
         if UsdShade.Utils.GetType(attr.GetName()) != UsdShade.AttributeType.Output:
             continue
         shader = UsdShade.Shader(attr.GetPrim())
-        if shader and (shader.GetShaderId() == "UsdUVTexture" or shader.GetShaderId() in PRIMVAR_READERS):
+        if shader and (shader.GetShaderId() in ("UsdUVTexture", BUMP, *PRIMVAR_READERS) or
+                       shader.GetShaderId() in PROGRAM_IDS):
             return shader, UsdShade.Utils.GetBaseNameAndType(attr.GetName())[0]
     return None
 
@@ -75,6 +78,7 @@ class StageTextures:
         self.bindings: dict[int, dict[int, np.ndarray]] = {}  # material row -> channel -> binding row
         self.varnames: dict[int, str] = {}  # material row -> the st primvar its textures read
         self.primvars: dict[int, tuple] = {}  # material row -> (primvar name, fallback rgb) its readers read
+        self.programs: list[np.ndarray] = []  # the shading programs, in the order of their rows
 
     def __bool__(self) -> bool:
         return bool(self.bindings)
@@ -95,6 +99,12 @@ class StageTextures:
         if shader.GetShaderId() in PRIMVAR_READERS:
             self._bind_primvar(row, material_name, input_name, shader, output)
             return None
+        if shader.GetShaderId() in PROGRAM_IDS:
+            self._bind_program(row, material_name, input_name, shader, output)
+            return None
+        if shader.GetShaderId() == BUMP:
+            self._bind_bump(row, material_name, input_name, shader)
+            return None
         if output not in layout.OUTPUTS:
             self.warn(f"{material_name}: {input_name} reads output {output!r} of {shader.GetPath()}, which "
                       "UsdUVTexture does not have; its own value is used")
@@ -106,10 +116,7 @@ class StageTextures:
         image = self._image(material_name, shader)
         if image is None:
             return None
-        previous = self.varnames.setdefault(row, varname)
-        if previous != varname:
-            self.warn(f"{material_name}: textures read the primvars {previous!r} and {varname!r}; all of them read "
-                      f"{previous!r}")
+        self._read_st(row, material_name, varname)
         wraps = [layout.WRAP_MODES.get(str(_value(shader, name, "useMetadata", self.time))) for name in
                  ("wrapS", "wrapT")]
         if None in wraps:
@@ -129,19 +136,115 @@ class StageTextures:
             self.warn(f"{material_name}: {input_name} reads {output!r} of {reader.GetPath()} "
                       f"({reader.GetShaderId()}), which is not supported there; its own value is used")
             return
-        varname = str(_value(reader, "varname", "", self.time))
-        if not varname:
+        if not self._read_primvar(row, material_name, reader):
             self.warn(f"{material_name}: {reader.GetPath()} has no varname; {input_name} keeps its own value")
             return
+        binding = layout.binding_row(layout.PRIMVAR, "rgb", (1.0, 1.0, 1.0, 1.0), (0.0, 0.0, 0.0, 0.0),
+                                     layout.WRAP_REPEAT, layout.WRAP_REPEAT)
+        self.bindings.setdefault(row, {})[layout.INPUT_NAMES.index(input_name)] = binding
+
+    def _read_primvar(self, row: int, material_name: str, reader: UsdShade.Shader) -> bool:
+        """Record that material `row` reads the reader's primvar (one per material); False when it names none."""
+        varname = str(_value(reader, "varname", "", self.time))
+        if not varname:
+            return False
         fallback = _value(reader, "fallback", PRIMVAR_READERS[reader.GetShaderId()], self.time)
         fallback = tuple(float(c) for c in np.broadcast_to(np.asarray(fallback, np.float64), 3))
         previous = self.primvars.setdefault(row, (varname, fallback))
         if previous != (varname, fallback):
             self.warn(f"{material_name}: its inputs read the primvars {previous[0]!r} and {varname!r} (or with other "
                       f"fallbacks); all of them read {previous[0]!r}")
-        binding = layout.binding_row(layout.PRIMVAR, "rgb", (1.0, 1.0, 1.0, 1.0), (0.0, 0.0, 0.0, 0.0),
+        return True
+
+    def _bind_program(self, row: int, material_name: str, input_name: str, node: UsdShade.Shader, output: str):
+        if input_name not in PRIMVAR_INPUTS:
+            self.warn(f"{material_name}: {input_name} is computed by {node.GetPath()} ({node.GetShaderId()}); a "
+                      "shading program is not supported there, so its own value is used")
+            return
+        kind = "color" if input_name == "diffuseColor" else "float"
+        builder = ProgramBuilder(self.time, lambda shader, out, b: self._program_leaf(row, material_name, shader,
+                                                                                       out, b))
+        try:
+            program = builder.compile(node, output, kind)
+        except ProgramError as err:
+            self.warn(f"{material_name}: {input_name}: {err}; its own value is used")
+            return
+        binding = layout.binding_row(layout.PROGRAM, "rgb", (1.0, 1.0, 1.0, 1.0), (0.0, 0.0, 0.0, 0.0),
                                      layout.WRAP_REPEAT, layout.WRAP_REPEAT)
-        self.bindings.setdefault(row, {})[layout.INPUT_NAMES.index(input_name)] = binding
+        self._add_program(row, layout.INPUT_NAMES.index(input_name), binding, program)
+
+    def _bind_bump(self, row: int, material_name: str, input_name: str, bump: UsdShade.Shader):
+        if input_name != "normal":
+            self.warn(f"{material_name}: {input_name} reads the Bump {bump.GetPath()}, which only a normal can; its "
+                      "own value is used")
+            return
+        settings = {}
+        for name, default in (("Strength", 1.0), ("Distance", 1.0)):
+            shader_input = bump.GetInput(name)
+            if shader_input and shader_input.HasConnectedSource():
+                self.warn(f"{material_name}: the {name} of {bump.GetPath()} is connected, which is not supported; "
+                          f"its own value is used")
+            settings[name] = float(_value(bump, name, default, self.time))
+        normal = bump.GetInput("Normal")
+        if normal and normal.HasConnectedSource():
+            self.warn(f"{material_name}: the Normal of {bump.GetPath()} is connected (a normal map or another "
+                      "bump under it), which is not supported; it bends the surface's own normal")
+        builder = ProgramBuilder(self.time, lambda shader, out, b: self._program_leaf(row, material_name, shader,
+                                                                                       out, b))
+        try:
+            program = builder.compile_input(bump, "Height", "float", 1.0)
+        except ProgramError as err:
+            self.warn(f"{material_name}: the Height of {bump.GetPath()}: {err}; rendered without the bump")
+            return
+        distance = settings["Distance"] * (-1.0 if bool(_value(bump, "invert", False, self.time)) else 1.0)
+        binding = layout.binding_row(layout.PROGRAM, "rgb", (max(settings["Strength"], 0.0), distance, 0.0, 0.0),
+                                     (0.0, 0.0, 0.0, 0.0), layout.WRAP_REPEAT, layout.WRAP_REPEAT)
+        self._add_program(row, layout.NORMAL, binding, program)
+
+    def _add_program(self, row: int, channel: int, binding: np.ndarray, program: np.ndarray) -> None:
+        binding[layout.PROGRAM_START] = sum(len(p) for p in self.programs)
+        self.programs.append(program)
+        self.bindings.setdefault(row, {})[channel] = binding
+
+    def _program_leaf(self, row: int, material_name: str, shader: UsdShade.Shader, output: str,
+                      builder: ProgramBuilder):
+        """The rows (and the kind of value) of a program's node that is not Troupe's: the mesh's st, its primvar,
+        or an image at the st (or vector) the program gives it."""
+        shader_id = shader.GetShaderId()
+        if shader_id == "UsdPrimvarReader_float2":
+            varname = str(_value(shader, "varname", DEFAULT_VARNAME, self.time))
+            self._read_st(row, material_name, varname)
+            return [_row(TEXCOORD)], "vector"
+        if shader_id in PRIMVAR_READERS and output == "result":
+            if not self._read_primvar(row, material_name, shader):
+                raise ProgramError(f"{shader.GetPath()} has no varname")
+            return [_row(PRIMVAR)], "float" if shader_id == "UsdPrimvarReader_float" else "color"
+        if shader_id == "UsdUVTexture" and output in layout.OUTPUTS:
+            st = shader.GetInput("st")
+            if st and st.HasConnectedSource():
+                uv = builder.input(shader, "st", "vector", (0.0, 0.0, 0.0))
+            else:
+                self._read_st(row, material_name, DEFAULT_VARNAME)
+                uv = builder.emit(TEXCOORD, builder.register())
+            image = self._image(material_name, shader)
+            if image is None:
+                raise ProgramError(f"{shader.GetPath()} has no image")
+            wraps = [layout.WRAP_MODES.get(str(_value(shader, name, "useMetadata", self.time)), layout.WRAP_REPEAT)
+                     for name in ("wrapS", "wrapT")]
+            lookup = _row(IMAGE)
+            lookup[[2, 3, 4, 5, 8]] = uv, image, wraps[0], wraps[1], layout.OUTPUTS[output]
+            scale_bias = np.zeros(PROGRAM_WIDTH)
+            scale_bias[:4] = _value(shader, "scale", (1.0, 1.0, 1.0, 1.0), self.time)
+            scale_bias[4:8] = _value(shader, "bias", (0.0, 0.0, 0.0, 0.0), self.time)
+            return [lookup, scale_bias], "color" if output == "rgb" else "float"
+        raise ProgramError(f"{shader.GetPath()} ({shader_id!r}, output {output!r}) is not a node a shading program "
+                           "can run")
+
+    def _read_st(self, row: int, material_name: str, varname: str) -> None:
+        previous = self.varnames.setdefault(row, varname)
+        if previous != varname:
+            self.warn(f"{material_name}: textures read the primvars {previous!r} and {varname!r}; all of them read "
+                      f"{previous!r}")
 
     def _image(self, material_name: str, shader: UsdShade.Shader) -> int | None:
         asset = _value(shader, "file", None, self.time)
@@ -227,3 +330,10 @@ class _local_file:
     def __exit__(self, *exc) -> None:
         if self._folder is not None:
             self._folder.cleanup()
+
+
+def _row(op: int) -> np.ndarray:
+    row = np.zeros(PROGRAM_WIDTH)
+    row[0] = op
+    return row
+
