@@ -323,8 +323,8 @@ def test_principled_bsdf_values_and_unsupported_inputs_are_named():
     material = principled("Gold", **{"Base Color": (1.0, 0.8, 0.3, 1.0), "Metallic": 0.9, "Roughness": 0.25,
                                      "Emission Color": (0.5, 1.0, 0.0, 1.0), "Emission Strength": 4.0,
                                      "IOR": 1.5, "Specular IOR Level": 0.25, "Subsurface Weight": 0.5})
-    texture = material.node_tree.nodes.new("ShaderNodeTexChecker")
-    material.node_tree.links.new(texture.outputs["Color"],
+    texture = material.node_tree.nodes.new("ShaderNodeTexVoronoi")  # a node no shading program runs yet
+    material.node_tree.links.new(texture.outputs["Distance"],
                                  material.node_tree.nodes["Principled BSDF"].inputs["Roughness"])
     mesh_object("Tri", [(0, 0, 0), (1, 0, 0), (0, 1, 0)], [(0, 1, 2)], material)
     result = export()
@@ -336,7 +336,7 @@ def test_principled_bsdf_values_and_unsupported_inputs_are_named():
     f0 = ((surface["ior"] - 1) / (surface["ior"] + 1)) ** 2
     assert f0 == pytest.approx(0.02, rel=1e-5)
     assert any("'Gold'" in w and "subsurface" in w for w in result.warnings)
-    assert any("'Gold'" in w and "'Roughness'" in w and "Checker Texture" in w for w in result.warnings)
+    assert any("'Gold'" in w and "'Roughness'" in w and "Voronoi Texture" in w for w in result.warnings)
 
 
 def test_rgb_and_value_nodes_are_read_as_the_constants_they_are():
